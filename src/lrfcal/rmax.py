@@ -1,0 +1,305 @@
+r"""Maximum range: closed forms V(18)-(21), the unified root of G(R) = S_th/S_tx, and
+Kruapech's operational coefficient K(25).
+
+Closed forms
+------------
+With :math:`\log G = A - 2\log R + \log F(R) - 2\sigma R` and the two asymptotes
+:math:`F = 1` (underfilled) and :math:`F = B/R^2` (overfilled),
+
+.. math::
+
+    R_{UF} = R_{UF,0}\,e^{-W_0(\sigma R_{UF,0})}, \qquad
+    R_{OF} = R_{OF,0}\,e^{-W_0(\sigma R_{OF,0}/2)},
+
+the stable forms of V(20)-(21) (exact at σ = 0, where they reduce to V(18)-(19)).
+
+Unified solver
+--------------
+:math:`h(u) = \log G(e^u) - \log(S_{th}/S_{tx})` is strictly decreasing and, for
+every beam/target model here, concave in :math:`u = \log R`. Since
+:math:`F \le \min(1, B/R^2)`, the closed forms give an upper bound
+:math:`u_{hi} = \log\min(R_{UF}, R_{OF})`; Newton from the right of the root of a
+concave decreasing function converges monotonically. A lower bound from
+:math:`F \ge \tfrac12\min(1, r_{in}^2/w^2)` (inscribed disc) safeguards each step
+(bisection when Newton would leave the bracket). The step count is fixed, so the
+solver is branch-free, vmaps and jits, and costs the same for every input.
+
+Gradients come from the implicit function theorem,
+:math:`du/dp = -(\partial h/\partial p)/(\partial h/\partial u)`, through a
+``jax.custom_jvp``: nothing is unrolled, and it works under ``vmap``, ``pmap``
+(numpyro's ``chain_method="parallel"``) and reverse mode.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from lrfcal.effects.atmosphere import extinction_per_m
+from lrfcal.effects.beam import far_field_divergence_sq
+from lrfcal.effects.target import far_field_coefficient, inscribed_radius, projected_area
+from lrfcal.link import (
+    log_gain,
+    log_gain_at_log_range,
+    log_range_independent_gain,
+    log_required_gain,
+)
+from lrfcal.scene import Scene
+from lrfcal.special import lambertw
+
+__all__ = [
+    "Status",
+    "MaxRange",
+    "ClosedForm",
+    "max_range",
+    "max_range_closed_form",
+    "overfill_range",
+    "crossover_range",
+    "operational_coefficient",
+    "DEFAULT_NEWTON_STEPS",
+    "MIN_PHYSICAL_RANGE_M",
+]
+
+#: Newton steps after the closed-form start; `lrfcal bench` shows the error per step.
+DEFAULT_NEWTON_STEPS = 6
+#: Roots below this range [m] are flagged: the far-field model means nothing there.
+MIN_PHYSICAL_RANGE_M = 1.0
+
+
+class Status(enum.IntEnum):
+    """Outcome of a range solve, elementwise. ``Status(code).message`` explains it."""
+
+    SUCCESS = 0
+    NOT_CONVERGED = 1
+    NO_RETURN = 2
+    BELOW_MIN_RANGE = 3
+    NEVER_BELOW = 4
+
+    @property
+    def message(self) -> str:
+        return {
+            0: "converged",
+            1: "the residual |log G - log(S_th/S_tx)| is above tolerance after the fixed "
+            "Newton steps (increase newton_steps)",
+            2: "no return at any range: C·ρ_eff = 0 (ρ = 0 or cos φ = 0 without a highlight);"
+            " range_m is 0",
+            3: f"the threshold exceeds the gain at every range above {MIN_PHYSICAL_RANGE_M} m;"
+            " range_m is the mathematical root",
+            4: "the requested detection probability is reached at any signal (range_m = inf)",
+        }[int(self)]
+
+
+class MaxRange(NamedTuple):
+    """Result of :func:`max_range`.
+
+    Attributes:
+        range_m: the root R [m] (0 where status is NO_RETURN); broadcast shape of the
+            scene's parameters.
+        status: int array of :class:`Status` codes, same shape. Never a silent NaN.
+    """
+
+    range_m: jax.Array
+    status: jax.Array
+
+
+class ClosedForm(NamedTuple):
+    """Result of :func:`max_range_closed_form`.
+
+    Attributes:
+        range_m: the closed-form range [m].
+        valid: whether the regime assumed holds at that range (compared with the
+            crossover range, as V warns).
+        exact: whether, where valid, the closed form is the scene's exact answer
+            (extended target, or a capped flat-top beam).
+    """
+
+    range_m: jax.Array
+    valid: jax.Array
+    exact: bool
+
+
+def _lambert_range(log_r0, sigma, half: bool):
+    """log of R0·exp(-W0(c σ R0)), c = 1 or 1/2; log R0 when there is no atmosphere."""
+    if sigma is None:
+        return log_r0
+    c = 0.5 if half else 1.0
+    return log_r0 - lambertw(c * sigma * jnp.exp(log_r0))
+
+
+def _log_uf(a, l_req, sigma):
+    return _lambert_range(0.5 * (a - l_req), sigma, False)
+
+
+def _log_of(a, log_b, l_req, sigma):
+    return _lambert_range(0.25 * (a + log_b - l_req), sigma, True)
+
+
+def _bracket(scene: Scene, l_req):
+    """(lo, hi) in log R with h(lo) ≥ 0 ≥ h(hi); equal where the closed form is exact."""
+    cfg = scene.config
+    a = log_range_independent_gain(scene)
+    sigma = extinction_per_m(scene)
+    u_uf = _log_uf(a, l_req, sigma)
+    b = far_field_coefficient(scene)
+    if b is None:  # extended target: F = 1, the Lambert W form is exact
+        return u_uf, u_uf
+    u_of = _log_of(a, jnp.log(b), l_req, sigma)
+    if cfg.beam == "flat_top":
+        hi = jnp.minimum(u_uf, u_of) if cfg.flat_top_cap else u_of
+        return hi, hi
+    hi = jnp.minimum(u_uf, u_of)
+    # Gaussian: F ≥ 1 - exp(-2 r_in²/w²) ≥ ½·min(1, r_in²/w0²)·min(1, r_in²/(θ_eff² R²)).
+    r_in2 = jnp.square(inscribed_radius(scene))
+    a_lo = a + math.log(0.5)
+    if cfg.waist:
+        a_lo = a_lo + jnp.minimum(0.0, jnp.log(r_in2) - 2.0 * jnp.log(scene.params["waist_m"]))
+    log_b_in = jnp.log(r_in2) - jnp.log(far_field_divergence_sq(scene))
+    lo = jnp.minimum(_log_uf(a_lo, l_req, sigma), _log_of(a_lo, log_b_in, l_req, sigma))
+    return lo, hi
+
+
+def _residual(scene, offset, u):
+    return log_gain_at_log_range(scene, u) - log_required_gain(scene) - offset
+
+
+def _value_and_slope(scene, offset, u):
+    return jax.jvp(lambda uu: _residual(scene, offset, uu), (u,), (jnp.ones_like(u),))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def _solve_log_range(scene: Scene, offset, steps: int):
+    l_req = log_required_gain(scene) + offset
+    lo, hi = _bracket(scene, l_req)
+    shape = jnp.broadcast_shapes(jnp.shape(lo), jnp.shape(hi), jnp.shape(l_req))
+    lo, hi = jnp.broadcast_to(lo, shape), jnp.broadcast_to(hi, shape)
+
+    def body(_, state):
+        u, lo, hi = state
+        h, dh = _value_and_slope(scene, offset, u)
+        lo = jnp.where(h > 0, u, lo)
+        hi = jnp.where(h < 0, u, hi)
+        u_new = u - h / dh
+        ok = jnp.isfinite(u_new) & (u_new >= lo) & (u_new <= hi)
+        return jnp.where(ok, u_new, 0.5 * (lo + hi)), lo, hi
+
+    u, _, _ = jax.lax.fori_loop(0, steps, body, (hi, lo, hi))
+    return u
+
+
+@_solve_log_range.defjvp
+def _solve_log_range_jvp(steps, primals, tangents):
+    scene, offset = primals
+    d_scene, d_offset = tangents
+    u = _solve_log_range(scene, offset, steps)
+    _, dh_dp = jax.jvp(lambda s, o: _residual(s, o, u), (scene, offset), (d_scene, d_offset))
+    _, dh_du = _value_and_slope(scene, offset, u)
+    return u, -dh_dp / dh_du
+
+
+def _sanitise(scene: Scene):
+    """Replace a zero gain (ρ_eff·C = 0) by a unit one, so the solve stays finite."""
+    a = log_range_independent_gain(scene)
+    dead = ~jnp.isfinite(a)
+    p = dict(scene.params)
+    for k in ("reflectance", "cos_phi", "C"):
+        p[k] = jnp.where(dead, 1.0, p[k])
+    return Scene(p, scene.config, scene.source), dead
+
+
+def solve_log_range(scene: Scene, log_offset=0.0, *, newton_steps: int = DEFAULT_NEWTON_STEPS):
+    """log R where log G(R) = log(S_th/S_tx) + log_offset, with its status.
+
+    ``log_offset`` raises the required signal (used for R at a detection probability).
+    Returns ``(log_range, status)``; where status is NO_RETURN, log_range is -inf.
+    """
+    safe, dead = _sanitise(scene)
+    offset = jnp.asarray(log_offset, dtype=jnp.result_type(safe.params["tx_signal"], float))
+    u = _solve_log_range(safe, offset, newton_steps)
+    res = jax.lax.stop_gradient(_residual(safe, offset, u))
+    l_req = jax.lax.stop_gradient(log_required_gain(safe) + offset)
+    eps = jnp.finfo(u.dtype).eps
+    tol = 256.0 * eps * jnp.maximum(1.0, jnp.abs(l_req))
+    status = jnp.where(
+        jnp.isfinite(u) & (jnp.abs(res) <= tol), Status.SUCCESS, Status.NOT_CONVERGED
+    )
+    status = jnp.where(u < math.log(MIN_PHYSICAL_RANGE_M), Status.BELOW_MIN_RANGE, status)
+    status = jnp.where(dead, Status.NO_RETURN, status).astype(jnp.int32)
+    u = jnp.where(dead, -jnp.inf, u)
+    return u, status
+
+
+def max_range(scene: Scene, *, newton_steps: int = DEFAULT_NEWTON_STEPS) -> MaxRange:
+    """Maximum detectable range: the unique root of G(R) = S_th/S_tx [m].
+
+    Solves the scene's own model (Gaussian or flat-top beam, any target shape, every
+    effect it names) for log R by safeguarded Newton from the closed-form bracket.
+    Vectorises over array-valued parameters; differentiable (implicit gradients).
+
+    Returns:
+        :class:`MaxRange` ``(range_m, status)``. The caller always gets a number:
+        ``status`` is SUCCESS (0); NOT_CONVERGED (1, residual above tolerance, the
+        range is the last iterate); NO_RETURN (2, ρ_eff·C = 0: range 0 with zero
+        gradient, by decision); BELOW_MIN_RANGE (3, the root lies below 1 m, i.e. the
+        threshold exceeds the gain at every physical range: the tiny root is returned).
+    """
+    u, status = solve_log_range(scene, newton_steps=newton_steps)
+    return MaxRange(jnp.exp(u), status)
+
+
+def overfill_range(scene: Scene):
+    """V(7): R_OF = sqrt(A cos θ/(πφ²)) [m], the range where the flat-top spot fills
+    the projected target (cos θ included only when the tilt foreshortens the target)."""
+    area = projected_area(scene)
+    if area is None:
+        return jnp.inf
+    return jnp.sqrt(area / (math.pi * far_field_divergence_sq(scene)))
+
+
+def crossover_range(scene: Scene):
+    """Where the scene's two asymptotes meet, √B [m]: V(7)'s R_OF for a flat-top beam,
+    √2·R_OF for a Gaussian (whose far-field peak is twice the flat-top mean)."""
+    b = far_field_coefficient(scene)
+    return jnp.inf if b is None else jnp.sqrt(b)
+
+
+def max_range_closed_form(scene: Scene, regime: str = "underfilled") -> ClosedForm:
+    """Closed-form R_max of V(20) (``"underfilled"``, F = 1) or V(21) (``"overfilled"``,
+    F = B/R²), in the stable form R0·exp(-W0(cσR0)).
+
+    The overfilled coefficient B is the scene's own far-field limit (flat-top: V(14);
+    Gaussian: twice that). ``valid`` says whether the regime holds at the answer
+    (R ≤ √B underfilled, R ≥ √B overfilled): never trust a closed form without it.
+    """
+    a = log_range_independent_gain(scene)
+    l_req = log_required_gain(scene)
+    sigma = extinction_per_m(scene)
+    b = far_field_coefficient(scene)
+    cfg = scene.config
+    exact = cfg.shape == "extended" or cfg.beam == "flat_top"
+    if regime == "underfilled":
+        r = jnp.exp(_log_uf(a, l_req, sigma))
+        valid = jnp.ones_like(r, bool) if b is None else r <= jnp.sqrt(b)
+        return ClosedForm(r, valid, exact)
+    if regime == "overfilled":
+        if b is None:
+            raise ValueError(f"{cfg.name}: an extended target is never overfilled")
+        r = jnp.exp(_log_of(a, jnp.log(b), l_req, sigma))
+        valid = (r >= jnp.sqrt(b)) | (cfg.beam == "flat_top" and not cfg.flat_top_cap)
+        return ClosedForm(r, valid, exact)
+    raise ValueError(f"regime must be 'underfilled' or 'overfilled', got {regime!r}")
+
+
+def regime(scene: Scene, range_m) -> jax.Array:
+    """True where the target is overfilled at ``range_m`` (R > √B)."""
+    return jnp.asarray(range_m) > crossover_range(scene)
+
+
+def operational_coefficient(scene: Scene, max_range_m):
+    """K(25): C = S_th / (S_tx · G(R_max; C = 1)). Vectorised over ``max_range_m``."""
+    log_g1 = log_gain(scene, max_range_m) - jnp.log(scene.params["C"])
+    return jnp.exp(log_required_gain(scene) - log_g1)

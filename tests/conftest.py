@@ -1,0 +1,50 @@
+"""Test-wide JAX set-up. XLA_FLAGS and x64 are set *before* JAX is imported, so every
+test sees the same two host devices (multi-chain and sharding tests need them)."""
+
+import os
+
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+).strip()
+os.environ.setdefault("JAX_ENABLE_X64", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import pathlib  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MODELS = ROOT / "models"
+DATA = ROOT / "data"
+
+settings.register_profile(
+    "ci", max_examples=200, deadline=None, derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("fuzz", max_examples=2000, deadline=None, derandomize=True,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("dev", max_examples=20000, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+#: Tolerances keyed by dtype (jaxoplanet style).
+RTOL = {np.dtype("float32"): 5e-4, np.dtype("float64"): 5e-9}
+
+
+def rtol_for(x) -> float:
+    return RTOL[np.dtype(np.asarray(x).dtype)]
+
+
+@pytest.fixture(scope="session")
+def models_dir():
+    return MODELS
+
+
+@pytest.fixture(scope="session")
+def data_dir():
+    return DATA
