@@ -696,9 +696,13 @@ def load_scene(path: str | Path) -> Scene:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as e:
         raise SceneError(f"{path}: cannot read scene file ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8")  # TOML is UTF-8, whatever the locale says
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}: not valid TOML (not UTF-8 at byte {e.start})") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -739,6 +743,12 @@ def with_params(scene: Scene, **values) -> Scene:
             params["cos_phi"] = jnp.cos(jnp.deg2rad(val))
             continue
         internal, factor = FIELDS[field]
+        unit_kind = _SIGNAL_UNIT.get(field)
+        if unit_kind is not None and unit_kind != cfg.signal:
+            sig = "pulse_energy_J" if cfg.signal == "energy" else "peak_power_W"
+            raise SceneError(
+                f"{cfg.source_path}: {field}: unit does not match the transmitter's {sig}"
+            )
         if internal not in params and field not in _ADDABLE:
             raise SceneError(
                 f"{cfg.source_path}: {field}: this scene has no such field "
@@ -769,6 +779,13 @@ def with_params(scene: Scene, **values) -> Scene:
 
 
 _ADDABLE = {"atmosphere.extinction_per_km", "atmosphere.visibility_km"}
+# Fields that share an internal name but carry a unit tied to the scene's signal kind.
+_SIGNAL_UNIT = {
+    "transmitter.pulse_energy_J": "energy",
+    "transmitter.peak_power_W": "power",
+    "receiver.min_detectable_energy_J": "energy",
+    "receiver.min_detectable_power_W": "power",
+}
 
 
 def validate_override(scene: Scene, key: str, value: float, where: str) -> None:
@@ -783,10 +800,20 @@ def validate_override(scene: Scene, key: str, value: float, where: str) -> None:
         "target.reflectance": (0.0, 1.0),
         "target.incidence_deg": (0.0, 90.0, False, True),
         "target.cos_incidence": (0.0, 1.0, True),
+        "transmitter.efficiency": (0.0, 1.0, True),
+        "receiver.efficiency": (0.0, 1.0, True),
+        "target.solid_fraction": (0.0, 1.0, True),
+        "target.specular.reflectance": (0.0, 1.0),
+        "background.reflectance": (0.0, 1.0),
+        "background.spectral_irradiance_W_m2_nm": (0.0, None),
+        "atmosphere.refractive_index": (1.0, None),
+        "atmosphere.assumed_refractive_index": (1.0, None),
+        "transmitter.waist_radius_mm": (0.0, None),
+        "transmitter.pointing_jitter_mrad": (0.0, None),
     }
     rule = rules.get(field)
     if rule is None:
-        if v <= 0 and field != "calibration.operational_coefficient":
+        if v <= 0:
             raise SceneError(f"{where}: {key}: must be positive, got {v:g}")
         return
     lo, hi, *opens = rule

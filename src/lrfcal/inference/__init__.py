@@ -1,0 +1,1 @@
+"""Calibration: numpyro model, samplers (NUTS, emcee, MAP/Laplace), diagnostics."""

@@ -1,0 +1,194 @@
+"""The diagnostics gate and the identifiability report, on arviz 1.x.
+
+Gate thresholds (Vehtari et al. 2021, "Rank-normalization, folding, and localization"):
+R-hat ≤ 1.01, bulk and tail ESS ≥ 100 per chain (400 for 4 chains), no divergent
+transition, E-BFMI ≥ 0.3 in every chain. emcee has no divergences or energy; its ESS is
+the autocorrelation one. MAP/Laplace has no sampling diagnostics: the gate says so.
+"""
+
+from __future__ import annotations
+
+import json
+
+import arviz as az
+import numpy as np
+
+__all__ = [
+    "gate",
+    "identifiability",
+    "format_report",
+    "summary_table",
+    "RHAT_MAX",
+    "ESS_PER_CHAIN",
+    "EBFMI_MIN",
+]
+
+RHAT_MAX = 1.01
+ESS_PER_CHAIN = 100
+EBFMI_MIN = 0.3
+REPORTED = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs", "log_identified")
+
+
+def _vars(dt) -> list[str]:
+    post = dt["posterior"]
+    return [v for v in REPORTED if v in post.data_vars and post[v].ndim <= 3]
+
+
+def _settings(dt) -> dict:
+    return json.loads(dt.attrs.get("sampler_settings", "{}"))
+
+
+def gate(dt) -> dict:
+    """Check the sampler; returns {"passed": bool, "failures": [...], "checks": {...}}."""
+    st = _settings(dt)
+    sampler = st.get("sampler", "nuts")
+    post = dt["posterior"].to_dataset()
+    nchain = post.sizes["chain"]
+    checks, failures = {}, []
+    if sampler == "map":
+        return {
+            "passed": True,
+            "failures": [],
+            "checks": {},
+            "note": "MAP/Laplace: no sampling diagnostics (a point estimate with a Gaussian "
+            "approximation, not a posterior sample)",
+        }
+    names = _vars(dt)
+    rhat = az.rhat(post[names])
+    rmax = max(float(np.nanmax(rhat[v].values)) for v in names)
+    checks["rhat_max"] = rmax
+    if not rmax <= RHAT_MAX:
+        worst = max(names, key=lambda v: float(np.nanmax(rhat[v].values)))
+        failures.append(f"R-hat {rmax:.3f} > {RHAT_MAX} (worst: {worst}): chains disagree")
+    need = ESS_PER_CHAIN * nchain
+    if sampler == "emcee":
+        ess_ac = json.loads(dt.attrs.get("emcee_ess", "[]"))
+        emin = float(min(ess_ac)) if ess_ac else float("nan")
+        checks["ess_autocorr_min"] = emin
+        if not emin >= need:
+            failures.append(f"autocorrelation ESS {emin:.0f} < {need}: run longer")
+    for method in ("bulk", "tail"):
+        ess = az.ess(post[names], method=method)
+        emin = min(float(np.nanmin(ess[v].values)) for v in names)
+        checks[f"ess_{method}_min"] = emin
+        if sampler != "emcee" and not emin >= need:
+            worst = min(names, key=lambda v: float(np.nanmin(ess[v].values)))
+            failures.append(
+                f"{method} ESS {emin:.0f} < {need} ({ESS_PER_CHAIN} per chain; "
+                f"worst: {worst}): too few effective draws"
+            )
+    if "sample_stats" in dt.children and "diverging" in dt["sample_stats"].data_vars:
+        ss = dt["sample_stats"].to_dataset()
+        ndiv = int(ss["diverging"].sum())
+        checks["divergences"] = ndiv
+        if ndiv:
+            failures.append(
+                f"{ndiv} divergent transitions: the posterior geometry defeats the "
+                "step size (raise target_accept or reparameterise)"
+            )
+        bf = np.atleast_1d(
+            np.asarray(az.bfmi(dt)["energy"] if hasattr(az.bfmi(dt), "keys") else az.bfmi(dt))
+        )
+        checks["ebfmi_min"] = float(np.min(bf))
+        if not np.min(bf) >= EBFMI_MIN:
+            failures.append(
+                f"E-BFMI {np.min(bf):.2f} < {EBFMI_MIN}: momentum resampling "
+                "explores the energy poorly (heavy tails?)"
+            )
+    return {"passed": not failures, "failures": failures, "checks": checks}
+
+
+def identifiability(dt) -> dict:
+    """Per parameter: prior and posterior mean/sd and contraction 1 - var_post/var_prior;
+    posterior correlations among C, rho, cos_phi; the identified log(C·ρ·cos φ)."""
+    post = dt["posterior"].to_dataset()
+    prior = dt["prior"].to_dataset() if "prior" in dt.children else None
+    out = {"parameters": {}, "correlation": {}}
+    for v in _vars(dt):
+        x = post[v].values.reshape(post.sizes["chain"] * post.sizes["draw"], -1)
+        entry = {"post_mean": x.mean(0).tolist(), "post_sd": x.std(0).tolist()}
+        if prior is not None and v in prior.data_vars:
+            y = prior[v].values.reshape(prior.sizes["chain"] * prior.sizes["draw"], -1)
+            entry["prior_mean"] = y.mean(0).tolist()
+            entry["prior_sd"] = y.std(0).tolist()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                entry["contraction"] = (1.0 - x.var(0) / y.var(0)).tolist()
+        dims = [d for d in post[v].dims if d not in ("chain", "draw")]
+        if dims:
+            entry["coords"] = [str(c) for c in post[v].coords[dims[0]].values]
+            entry["dim"] = dims[0]
+        out["parameters"][v] = entry
+    comps = [v for v in ("C", "rho", "cos_phi") if v in post.data_vars and post[v].ndim == 2]
+    if len(comps) >= 2:
+        m = np.stack([np.log(post[v].values.ravel()) for v in comps])
+        cc = np.corrcoef(m)
+        out["correlation"] = {
+            f"log {a} ~ log {b}": float(cc[i, j])
+            for i, a in enumerate(comps)
+            for j, b in enumerate(comps)
+            if j > i
+        }
+    return out
+
+
+def summary_table(dt) -> str:
+    """arviz summary (mean, sd, 90 % interval, ESS, R-hat) as text."""
+    names = _vars(dt)
+    s = az.summary(dt, var_names=names, ci_prob=0.9)
+    return s.to_string()
+
+
+def format_report(dt) -> str:
+    """The text printed after every calibration: summary, gate, identifiability."""
+    lines = ["Posterior summary (90 % intervals):", summary_table(dt), ""]
+    g = json.loads(dt.attrs["gate"]) if "gate" in dt.attrs else gate(dt)
+    if g.get("note"):
+        lines.append(f"Gate: {g['note']}")
+    elif g["passed"]:
+        c = g["checks"]
+        lines.append(
+            "Gate: PASSED (R-hat ≤ 1.01, ESS ≥ 100/chain"
+            + (", 0 divergences, E-BFMI ≥ 0.3" if "divergences" in c else "")
+            + ")"
+        )
+    else:
+        lines.append("Gate: FAILED")
+        lines += [f"  - {f}" for f in g["failures"]]
+    ident = (
+        json.loads(dt.attrs["identifiability"])
+        if "identifiability" in dt.attrs
+        else identifiability(dt)
+    )
+    lines.append("")
+    lines.append(
+        "Identifiability (contraction = 1 - var_post/var_prior; ~0: the prior speaks,"
+        " ~1: the data do):"
+    )
+    for v, e in ident["parameters"].items():
+        if "contraction" not in e:
+            continue
+        coords = e.get("coords") or [""]
+        for i, c in enumerate(coords):
+            lab = f"{v}[{c}]" if c else v
+            verdict = (
+                "data"
+                if e["contraction"][i] > 0.5
+                else "mostly prior"
+                if e["contraction"][i] < 0.1
+                else "partly data"
+            )
+            lines.append(
+                f"  {lab:<24} prior {e['prior_mean'][i]:.4g}±{e['prior_sd'][i]:.3g}"
+                f"  post {e['post_mean'][i]:.4g}±{e['post_sd'][i]:.3g}"
+                f"  contraction {e['contraction'][i]:+.2f} ({verdict})"
+            )
+    if "log_identified" in ident["parameters"]:
+        e = ident["parameters"]["log_identified"]
+        if len(e["post_mean"]) == 1:
+            lines.append(
+                f"  identified log(C·ρ·cos φ) = {e['post_mean'][0]:.4f} ± "
+                f"{e['post_sd'][0]:.4f}  (C·ρ·cos φ = {np.exp(e['post_mean'][0]):.4g})"
+            )
+    for k, r in ident.get("correlation", {}).items():
+        lines.append(f"  corr({k}) = {r:+.2f}")
+    return "\n".join(lines)

@@ -1,0 +1,289 @@
+"""Priors: a ``[priors]`` table (in the scene file or a separate TOML), DESIGN.md names.
+
+Families and argument names: ``uniform(low, high)``, ``beta(a, b)``,
+``normal(loc, scale)``, ``truncnormal(loc, scale, low, high)``,
+``lognormal(loc, scale)`` (of the log), ``halfnormal(scale)``. Options:
+
+* ``per = "<column>"``: one parameter per group of that observation column;
+* ``pool = "partial"`` (with ``per``): the groups share a population. The prior's
+  location (``loc``; for uniform/beta the logit of its centre) gets a population
+  spread ``tau ~ HalfNormal(pool_scale)`` (default 0.5, on the log/logit scale), so a
+  new group can be forecast from the population.
+
+A parameter without a prior stays fixed at its scene value. With no ``[priors]`` at all,
+:func:`default_priors` applies (documented in the README).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpyro.distributions as dist
+
+__all__ = ["Prior", "PriorError", "parse_priors", "load_priors", "default_priors", "PARAMETERS"]
+
+PARAMETERS = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs")
+FAMILIES = {
+    "uniform": ("low", "high"),
+    "beta": ("a", "b"),
+    "normal": ("loc", "scale"),
+    "truncnormal": ("loc", "scale", "low", "high"),
+    "lognormal": ("loc", "scale"),
+    "halfnormal": ("scale",),
+}
+SUPPORT = {
+    "C": (0.0, math.inf),
+    "rho": (0.0, 1.0),
+    "alpha_per_km": (0.0, math.inf),
+    "cos_phi": (0.0, 1.0),
+    "sigma_obs": (0.0, math.inf),
+}
+
+
+class PriorError(ValueError):
+    """A bad prior specification; names the file and the parameter.
+
+    ``normal`` priors are truncated to the parameter's support (all are positive).
+    """
+
+
+@dataclasses.dataclass(frozen=True)
+class Prior:
+    name: str
+    family: str
+    args: tuple[tuple[str, float], ...]
+    per: str | None = None
+    pool: str | None = None  # None | "partial"
+    pool_scale: float = 0.5
+
+    @property
+    def kw(self) -> dict[str, float]:
+        return dict(self.args)
+
+    def kw_for(self, labels=None) -> dict:
+        """Arguments, with per-group tables expanded in ``labels`` order."""
+        out = {}
+        for k, v in self.args:
+            if isinstance(v, tuple):
+                table = dict(v)
+                if labels is None:
+                    raise PriorError(f"priors.{self.name}.{k}: a per-group table needs per")
+                missing = [lab for lab in labels if lab not in table]
+                if missing:
+                    raise PriorError(
+                        f"priors.{self.name}.{k}: no value for group "
+                        f"{missing[0]!r} (have {', '.join(table)})"
+                    )
+                out[k] = jnp.asarray([table[lab] for lab in labels])
+            else:
+                out[k] = v
+        return out
+
+    def distribution(self, labels=None) -> dist.Distribution:
+        kw = self.kw_for(labels)
+        if self.family == "normal":  # truncated to the parameter's support
+            lo, hi = SUPPORT[self.name]
+            return dist.TruncatedNormal(
+                kw["loc"], kw["scale"], low=lo, high=None if math.isinf(hi) else hi
+            )
+        return make_distribution(self.family, kw)
+
+    @property
+    def support(self) -> tuple[float, float]:
+        """(low, high) of the prior's support (a per-group bound table: its widest)."""
+        kw = {
+            k: (min(x for _, x in v) if k == "low" else max(x for _, x in v))
+            if isinstance(v, tuple)
+            else v
+            for k, v in self.args
+        }
+        lo, hi = SUPPORT[self.name]
+        if "low" in kw:
+            return kw["low"], kw["high"]
+        if self.family == "beta":
+            return 0.0, 1.0
+        return lo, hi
+
+    def describe(self) -> str:
+        args = ", ".join(f"{k}={_fmt(v)}" for k, v in self.args)
+        s = f"{self.name} ~ {self.family}({args})"
+        if self.per:
+            s += f" per {self.per}" + (" (partial pooling)" if self.pool else "")
+        return s
+
+    def to_toml(self) -> str:
+        parts = [f'dist = "{self.family}"'] + [f"{k} = {_toml(v)}" for k, v in self.args]
+        if self.per:
+            parts.append(f'per = "{self.per}"')
+        if self.pool:
+            parts += [f'pool = "{self.pool}"', f"pool_scale = {self.pool_scale!r}"]
+        return f"{self.name} = {{ {', '.join(parts)} }}"
+
+
+def _fmt(v) -> str:
+    return "{" + ", ".join(f"{a}: {b:g}" for a, b in v) + "}" if isinstance(v, tuple) else f"{v:g}"
+
+
+def _toml(v) -> str:
+    return (
+        "{ " + ", ".join(f'"{a}" = {b!r}' for a, b in v) + " }" if isinstance(v, tuple) else repr(v)
+    )
+
+
+def make_distribution(family: str, kw: Mapping[str, float]) -> dist.Distribution:
+    if family == "uniform":
+        return dist.Uniform(kw["low"], kw["high"])
+    if family == "beta":
+        return dist.Beta(kw["a"], kw["b"])
+    if family == "normal":
+        return dist.Normal(kw["loc"], kw["scale"])
+    if family == "truncnormal":
+        return dist.TruncatedNormal(kw["loc"], kw["scale"], low=kw["low"], high=kw["high"])
+    if family == "lognormal":
+        return dist.LogNormal(kw["loc"], kw["scale"])
+    if family == "halfnormal":
+        return dist.HalfNormal(kw["scale"])
+    raise ValueError(family)
+
+
+def _check_num(v, key):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise PriorError(f"{key}: expected a finite number, got {v!r}")
+
+
+def _parse_one(name: str, spec, where: str) -> Prior:
+    key = f"{where}: priors.{name}"
+    if not isinstance(spec, Mapping):
+        raise PriorError(f'{key}: expected a table like {{ dist = "uniform", low = 0, high = 1 }}')
+    spec = dict(spec)
+    family = spec.pop("dist", None)
+    if family not in FAMILIES:
+        raise PriorError(f"{key}: dist must be one of {', '.join(FAMILIES)}, got {family!r}")
+    per = spec.pop("per", None)
+    pool = spec.pop("pool", None)
+    pool_scale = spec.pop("pool_scale", 0.5)
+    if per is not None and not isinstance(per, str):
+        raise PriorError(f"{key}.per: expected a column name")
+    if pool not in (None, "none", "partial"):
+        raise PriorError(f'{key}.pool: expected "partial" or "none", got {pool!r}')
+    pool = None if pool == "none" else pool
+    if pool and any(isinstance(v, Mapping) for v in spec.values()):
+        raise PriorError(
+            f"{key}.pool: partial pooling takes one population prior, not a table per group"
+        )
+    if pool and not per:
+        raise PriorError(f'{key}.pool: partial pooling needs per = "<column>"')
+    if name == "sigma_obs" and per:
+        raise PriorError(f"{key}.per: sigma_obs is one scatter for all rows")
+    args = []
+    for a in FAMILIES[family]:
+        if a not in spec:
+            raise PriorError(f"{key}: {family} needs {', '.join(FAMILIES[family])}; missing {a}")
+        v = spec.pop(a)
+        if isinstance(v, Mapping):  # one value per group label
+            if per is None:
+                raise PriorError(f"{key}.{a}: a table of values per group needs per")
+            for lab, x in v.items():
+                _check_num(x, f"{key}.{a}.{lab}")
+            args.append((a, tuple((str(lab), float(x)) for lab, x in v.items())))
+        else:
+            _check_num(v, f"{key}.{a}")
+            args.append((a, float(v)))
+    if spec:
+        raise PriorError(f"{key}.{next(iter(spec))}: unknown argument for {family}")
+    kw = {
+        k: (
+            min(x for _, x in v)
+            if k in ("scale", "a", "b", "high")
+            else max(x for _, x in v)
+            if k == "low"
+            else 0.0
+        )
+        if isinstance(v, tuple)
+        else v
+        for k, v in args
+    }
+    for a in ("scale", "a", "b"):
+        if a in kw and kw[a] <= 0:
+            raise PriorError(f"{key}.{a}: must be positive, got {kw[a]:g}")
+    if "low" in kw and kw["low"] >= kw["high"]:
+        raise PriorError(f"{key}: low must be below high")
+    lo, hi = SUPPORT[name]
+    if family in ("normal", "lognormal") and name in ("rho", "cos_phi"):
+        raise PriorError(f"{key}: {name} lives in [0, 1]; use uniform, beta or truncnormal")
+    if "low" in kw and (kw["low"] < lo or kw["high"] > hi):
+        raise PriorError(f"{key}: support [{kw['low']:g}, {kw['high']:g}] leaves [{lo:g}, {hi:g}]")
+    if (
+        name in ("C", "rho", "cos_phi", "alpha_per_km")
+        and "low" in kw
+        and kw["low"] <= 0
+        and name != "alpha_per_km"
+    ):
+        raise PriorError(f"{key}.low: must be > 0 ({name} = 0 means no return)")
+    if isinstance(pool_scale, bool) or not isinstance(pool_scale, (int, float)) or pool_scale <= 0:
+        raise PriorError(f"{key}.pool_scale: expected a positive number")
+    return Prior(name, family, tuple(args), per, pool, float(pool_scale))
+
+
+def parse_priors(table: Mapping, where: str = "<priors>") -> dict[str, Prior]:
+    out = {}
+    for name, spec in table.items():
+        if name not in PARAMETERS:
+            raise PriorError(
+                f"{where}: priors.{name}: unknown parameter (use {', '.join(PARAMETERS)})"
+            )
+        out[name] = _parse_one(name, spec, where)
+    return out
+
+
+def load_priors(path: str | Path) -> dict[str, Prior]:
+    """Priors from a TOML file: a ``[priors]`` table, or the parameters at top level."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise PriorError(f"{path}: cannot read priors ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise PriorError(f"{path}: not valid TOML ({e})") from None
+    table = doc.get("priors", doc)
+    if not isinstance(table, Mapping):
+        raise PriorError(f"{path}: priors: expected a table")
+    return parse_priors(table, str(path))
+
+
+def default_priors(scene, groups: Mapping[str, object] = ()) -> dict[str, Prior]:
+    """Defaults when no [priors] is given (README, "Priors"):
+
+    * ``C ~ uniform(0.01, 1)``: K's C is a loss factor in (0, 1];
+    * ``rho ~ truncnormal(ρ_scene, 0.05, 0.01, 1)``: reflectance is usually measured;
+    * ``cos_phi ~ uniform(0.2, 1)``;
+    * ``alpha_per_km ~ lognormal(log α_scene, 1)`` (α_scene = 0.1 km⁻¹ without an
+      atmosphere), one per ``condition`` when the data have that column;
+    * ``sigma_obs ~ halfnormal(0.2)``: 20 % scatter in range.
+    """
+    p = scene.params
+    rho0 = float(p["reflectance"])
+    alpha0 = float(p["extinction_per_m"]) * 1e3 if "extinction_per_m" in p else 0.1
+    alpha0 = max(alpha0, 1e-3)
+    out = {
+        "C": Prior("C", "uniform", (("low", 0.01), ("high", 1.0))),
+        "rho": Prior(
+            "rho",
+            "truncnormal",
+            (("loc", min(max(rho0, 0.02), 0.98)), ("scale", 0.05), ("low", 0.01), ("high", 1.0)),
+        ),
+        "cos_phi": Prior("cos_phi", "uniform", (("low", 0.2), ("high", 1.0))),
+        "alpha_per_km": Prior(
+            "alpha_per_km",
+            "lognormal",
+            (("loc", math.log(alpha0)), ("scale", 1.0)),
+            per="condition" if "condition" in groups else None,
+        ),
+        "sigma_obs": Prior("sigma_obs", "halfnormal", (("scale", 0.2),)),
+    }
+    return out

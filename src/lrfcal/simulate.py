@@ -1,0 +1,149 @@
+"""Synthetic observations from known parameters (for demos, tests and coverage studies).
+
+Point rows: ``R_obs = R_max·exp(σ_obs·ε)``; censored rows: the point value bracketed by
+the nearest steps of a range grid; trial rows: ``Binomial(shots, P_d(R))``. The truth goes
+to a JSON sidecar ``<out>.truth.json`` beside the CSV.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from lrfcal.detection import detection_probability
+from lrfcal.effects.atmosphere import reported_range_factor
+from lrfcal.rmax import Status, max_range
+from lrfcal.scene import Scene, with_params
+
+__all__ = ["simulate", "write_csv_atomic", "parse_conditions"]
+
+
+def parse_conditions(text: str) -> list[tuple[str, float]]:
+    """``"clear:0.05,haze:0.2"`` -> [("clear", 0.05), ("haze", 0.2)] (extinction km⁻¹)."""
+    out = []
+    for item in text.split(","):
+        if ":" not in item:
+            raise ValueError(f"--conditions: expected name:extinction_per_km, got {item!r}")
+        name, val = item.split(":", 1)
+        try:
+            v = float(val)
+        except ValueError:
+            raise ValueError(f"--conditions: {name}: not a number {val!r}") from None
+        if not v >= 0:
+            raise ValueError(f"--conditions: {name}: extinction must be >= 0, got {v}")
+        out.append((name.strip(), v))
+    return out
+
+
+def simulate(
+    scene: Scene,
+    n: int,
+    *,
+    seed: int = 0,
+    sigma_obs: float = 0.05,
+    conditions: list[tuple[str, float]] | None = None,
+    censored: int = 0,
+    trials: list[float] | None = None,
+    shots: int = 50,
+    truth: dict | None = None,
+) -> tuple[list[dict], dict]:
+    """Rows of synthetic observations and the truth dict.
+
+    Args:
+        n: point observations per condition.
+        conditions: (name, extinction km⁻¹) pairs; rows get ``condition`` and
+            ``extinction_per_km`` is *not* written (it is what calibration infers).
+        censored: censored rows per condition (bracketed on a 250 m grid).
+        trials: ranges [m] for detection-trial rows (per condition), ``shots`` each.
+        truth: parameter values set on the scene first (mission names).
+    """
+    rng = np.random.default_rng(seed)
+    truth = dict(truth or {})
+    base = with_params(scene, **truth) if truth else scene
+    conds = conditions or [(None, None)]
+    rows: list[dict] = []
+    alphas = {}
+    for name, ext in conds:
+        s = base if ext is None else with_params(base, alpha_per_km=ext)
+        r = max_range(s)
+        if int(r.status) not in (Status.SUCCESS,):
+            raise ValueError(f"true scene has no valid R_max ({Status(int(r.status)).message})")
+        rtrue = float(r.range_m) * (float(reported_range_factor(s)) if s.config.refraction else 1.0)
+        if name is not None:
+            alphas[name] = ext
+        for _ in range(n):
+            row = {"max_range_m": f"{rtrue * np.exp(sigma_obs * rng.standard_normal()):.2f}"}
+            if name is not None:
+                row["condition"] = name
+            rows.append(row)
+        for _ in range(censored):
+            rv = rtrue * np.exp(sigma_obs * rng.standard_normal())
+            lo = 250.0 * np.floor(rv / 250.0)
+            row = {"range_lo_m": f"{max(lo, 1.0):.1f}", "range_hi_m": f"{lo + 250.0:.1f}"}
+            if name is not None:
+                row["condition"] = name
+            rows.append(row)
+        for rng_m in trials or ():
+            p = float(detection_probability(s, jnp.asarray(rng_m)))
+            row = {
+                "range_m": f"{rng_m:.1f}",
+                "shots": str(shots),
+                "detections": str(int(rng.binomial(shots, p))),
+            }
+            if name is not None:
+                row["condition"] = name
+            rows.append(row)
+    tr = {
+        "scene": scene.config.name,
+        "seed": seed,
+        "sigma_obs": sigma_obs,
+        "C": float(base.params["C"]),
+        "rho": float(base.params["reflectance"]),
+        "cos_phi": float(base.params["cos_phi"]),
+    }
+    tr["log_identified"] = float(np.log(tr["C"] * tr["rho"] * tr["cos_phi"]))
+    if alphas:
+        tr["alpha_per_km"] = alphas
+    elif "extinction_per_m" in base.params:
+        tr["alpha_per_km"] = float(base.params["extinction_per_m"]) * 1e3
+    return rows, tr
+
+
+def write_csv_atomic(rows: list[dict], path: str | Path, header_comment: str = "") -> None:
+    """Write rows (union of keys as columns) whole or not at all."""
+    path = Path(path)
+    cols = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    buf = io.StringIO()
+    if header_comment:
+        for line in header_comment.splitlines():
+            buf.write(f"# {line}\n")
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: r.get(c, "") for c in cols})
+    _atomic_text(path, buf.getvalue())
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_truth(truth: dict, path: str | Path) -> None:
+    _atomic_text(Path(path), json.dumps(truth, indent=2) + "\n")

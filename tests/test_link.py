@@ -1,0 +1,611 @@
+"""Tests for lrfcal.link, the link gain G(R) = S_rx/S_tx (PHYSICS.md §1-§2).
+
+Every checked number comes from a named source: Kruapech Table 1 (K), the Voxtel note
+(V), CODATA h and c, a limit derived in the docstring, or an independent mpmath model of
+the same link budget (written below from PHYSICS.md, sharing no code with lrfcal).
+
+The mpmath model, :class:`Spec` and the jitted helpers at the top of this module are
+also used by test_rmax.py, test_detection.py and test_hard_cases.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+
+import jax
+import jax.numpy as jnp
+import mpmath as mp
+import numpy as np
+import pytest
+from conftest import MODELS
+from hypothesis import given
+from hypothesis import strategies as st
+
+import lrfcal
+from lrfcal.effects.target import log_fraction_on_target
+from lrfcal.scene import Scene
+
+jax.config.update("jax_enable_x64", True)
+
+#: Working precision of every mpmath reference (digits); set locally with mp.workdps.
+DPS = 34
+
+#: CODATA 2018 exact constants, typed here rather than imported from lrfcal.units.
+H_PLANCK = 6.62607015e-34  # [J s]
+C_LIGHT = 299792458.0  # [m/s]
+
+
+# ======================================================================================
+# Scenes described twice: a TOML-schema dict for lrfcal, plain numbers for mpmath.
+# ======================================================================================
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """A test scene in file units. ``doc()`` feeds lrfcal.parse_scene; the mp_* functions
+    below read the same numbers directly.
+
+    size: circle (r,), ellipse (a, b) semi-axes, rectangle (width, height) [m].
+    tilt: tilt_shrinks_target (cos φ foreshortens the second axis / the height).
+    """
+
+    beam: str = "gaussian"
+    shape: str = "extended"
+    size: tuple[float, ...] = ()
+    tilt: bool = False
+    rho: float = 0.3
+    cos_phi: float = 1.0
+    alpha_per_km: float | None = 0.1
+    theta_mrad: float = 0.5
+    aperture_mm: float = 50.0
+    eta_tx: float = 0.9
+    eta_rx: float = 0.8
+    C: float = 1.0
+    tx_J: float = 1e-3
+    th_J: float = 1e-15
+    radiometry: str = "lambertian"
+    cap: bool = True
+    ellipse_nodes: int | None = None
+    ellipse_method: str | None = None
+    waist_mm: float | None = None
+    jitter_mrad: float | None = None
+
+    def doc(self) -> dict:
+        tx = {
+            "pulse_energy_J": self.tx_J,
+            "beam": self.beam,
+            "divergence_half_angle_mrad": self.theta_mrad,
+            "efficiency": self.eta_tx,
+        }
+        if self.beam == "flat_top" and not self.cap:
+            tx["flat_top_cap"] = False
+        if self.waist_mm is not None:
+            tx["waist_radius_mm"] = self.waist_mm
+        if self.jitter_mrad is not None:
+            tx["pointing_jitter_mrad"] = self.jitter_mrad
+        rx = {
+            "aperture_diameter_mm": self.aperture_mm,
+            "efficiency": self.eta_rx,
+            "min_detectable_energy_J": self.th_J,
+        }
+        tg: dict = {
+            "shape": self.shape,
+            "reflectance": self.rho,
+            "cos_incidence": self.cos_phi,
+            "tilt_shrinks_target": self.tilt,
+        }
+        if self.shape == "circle":
+            tg["radius_m"] = self.size[0]
+        elif self.shape == "ellipse":
+            tg["semi_axes_m"] = list(self.size)
+        elif self.shape == "rectangle":
+            tg["width_m"], tg["height_m"] = self.size
+        if self.ellipse_nodes is not None:
+            tg["ellipse_nodes"] = self.ellipse_nodes
+        if self.ellipse_method is not None:
+            tg["ellipse_method"] = self.ellipse_method
+        doc = {
+            "name": "test",
+            "radiometry": self.radiometry,
+            "transmitter": tx,
+            "receiver": rx,
+            "target": tg,
+            "calibration": {"operational_coefficient": self.C},
+        }
+        if self.alpha_per_km is not None:
+            doc["atmosphere"] = {"extinction_per_km": self.alpha_per_km}
+        return doc
+
+    def scene(self) -> Scene:
+        return lrfcal.parse_scene(self.doc(), path="test")
+
+    def replace(self, **kw) -> Spec:
+        return dataclasses.replace(self, **kw)
+
+
+#: The five target kinds every solver test covers, as (shape, tilt, cos φ, unit size).
+#: "tilted_circle" is a circle whose incidence foreshortens it into an ellipse.
+KINDS = {
+    "extended": ("extended", False, 0.9, ()),
+    "circle": ("circle", False, 0.9, (1.0,)),
+    "tilted_circle": ("circle", True, 0.5, (1.0,)),
+    "ellipse": ("ellipse", True, 0.8, (3.0, 1.0)),
+    "rectangle": ("rectangle", True, math.cos(math.radians(30.0)), (2.3, 1.2)),
+}
+BEAMS = ("gaussian", "flat_top")
+
+
+def kind_spec(kind: str, beam: str = "gaussian", scale: float = 1.0, **kw) -> Spec:
+    """A Spec of one of the :data:`KINDS`, its unit size multiplied by ``scale``."""
+    shape, tilt, cos_phi, size = KINDS[kind]
+    kw.setdefault("cos_phi", cos_phi)
+    return Spec(beam=beam, shape=shape, tilt=tilt, size=tuple(scale * s for s in size), **kw)
+
+
+def crossover_m(spec: Spec) -> float:
+    """√B, B = f·A_proj/(πθ²) with f = 2 (Gaussian: twice the flat-top far field) or
+    1 (flat-top, V(7)); PHYSICS.md §2. math only, for choosing test regimes."""
+    a, b, kind = _half_axes(spec, float)
+    area = 4.0 * a * b if kind == "rectangle" else math.pi * a * b
+    factor = 2.0 if spec.beam == "gaussian" else 1.0
+    return math.sqrt(factor * area / (math.pi * (spec.theta_mrad * 1e-3) ** 2))
+
+
+# ======================================================================================
+# The independent mpmath model (PHYSICS.md §1-§2), evaluated at DPS digits.
+# ======================================================================================
+def _half_axes(spec: Spec, num=mp.mpf):
+    """(a, b, kind) of the target's projection; kind is 'disc', 'ellipse' or 'rectangle'."""
+    cos = num(spec.cos_phi)
+    if spec.shape == "circle":
+        a = b = num(spec.size[0])
+        kind = "disc"
+    elif spec.shape == "ellipse":
+        a, b = (num(x) for x in spec.size)
+        kind = "ellipse"
+    else:
+        a, b = (num(x) / 2 for x in spec.size)
+        kind = "rectangle"
+    if spec.tilt:
+        b = b * cos
+        if kind == "disc":
+            kind = "ellipse"
+    return a, b, kind
+
+
+def mp_ellipse_fraction(a, b, w2):
+    """1 - (1/2π)∫₀^{2π} exp(-2ρ(ψ)²/w²) dψ, ρ(ψ) = ab/sqrt(b²cos²ψ + a²sin²ψ),
+    by mpmath's adaptive tanh-sinh quadrature. ρ(ψ) is even and π-periodic, so the mean
+    over [0, π/2] is the mean over [0, 2π]; -expm1 keeps 1 - exp accurate when small."""
+    a, b, w2 = mp.mpf(a), mp.mpf(b), mp.mpf(w2)
+
+    def f(psi):
+        rho2 = (a * b) ** 2 / ((b * mp.cos(psi)) ** 2 + (a * mp.sin(psi)) ** 2)
+        return -mp.expm1(-2 * rho2 / w2)
+
+    return mp.quad(f, [0, mp.pi / 4, mp.pi / 2]) * 2 / mp.pi
+
+
+def mp_fraction(spec: Spec, r):
+    """F(R): beam power fraction on the target (PHYSICS.md §2 table)."""
+    if spec.shape == "extended":
+        return mp.mpf(1)
+    r = mp.mpf(r)
+    w2 = (mp.mpf(spec.theta_mrad) / 1000 * r) ** 2
+    if spec.waist_mm is not None:
+        w2 += (mp.mpf(spec.waist_mm) / 1000) ** 2
+    if spec.jitter_mrad is not None:
+        w2 += 4 * (mp.mpf(spec.jitter_mrad) / 1000 * r) ** 2
+    a, b, kind = _half_axes(spec)
+    if spec.beam == "flat_top":
+        area = 4 * a * b if kind == "rectangle" else mp.pi * a * b
+        f = area / (mp.pi * w2)
+        return min(mp.mpf(1), f) if spec.cap else f
+    if kind == "disc":
+        return -mp.expm1(-2 * a**2 / w2)
+    if kind == "rectangle":
+        w = mp.sqrt(w2)
+        return mp.erf(mp.sqrt(2) * a / w) * mp.erf(mp.sqrt(2) * b / w)
+    return mp_ellipse_fraction(a, b, w2)
+
+
+def mp_log_gain(spec: Spec, r):
+    """log G(R) = log[C η_tx η_rx ρ cosφ (D²/c) T² F / R²], c = 4 (Lambertian) or 8."""
+    with mp.workdps(DPS):
+        r = mp.mpf(r)
+        d = mp.mpf(spec.aperture_mm) / 1000
+        c = 4 if spec.radiometry == "lambertian" else 8
+        sigma = mp.mpf(spec.alpha_per_km or 0) / 1000
+        out = (
+            mp.log(mp.mpf(spec.C))
+            + mp.log(mp.mpf(spec.eta_tx))
+            + mp.log(mp.mpf(spec.eta_rx))
+            + mp.log(mp.mpf(spec.rho) * mp.mpf(spec.cos_phi))
+            + mp.log(d**2 / c)
+            - 2 * mp.log(r)
+            - 2 * sigma * r
+            + mp.log(mp_fraction(spec, r))
+        )
+        return +out
+
+
+def mp_log_required(spec: Spec):
+    """log(S_th/S_tx)."""
+    with mp.workdps(DPS):
+        return mp.log(mp.mpf(spec.th_J) / mp.mpf(spec.tx_J))
+
+
+def mp_root(spec: Spec, guess_m: float | None = None, log_offset=0.0):
+    """R [m, mpf] with mp_log_gain(R) = log(S_th/S_tx) + log_offset, by mpmath.findroot.
+
+    Solved for u = log R. Without a guess the root is bracketed by walking out from 1 m
+    (G is strictly decreasing) and found by Anderson's bracketing method; with one,
+    by the secant method from it (the result is checked the same way: findroot verifies
+    |h| at the answer and raises otherwise)."""
+    with mp.workdps(DPS):
+        target = mp_log_required(spec) + mp.mpf(log_offset)
+
+        def h(u):
+            return mp_log_gain(spec, mp.exp(u)) - target
+
+        if guess_m is not None:
+            u0 = mp.log(mp.mpf(guess_m))
+            u = mp.findroot(h, (u0, u0 * (1 + mp.mpf(2) ** -20) + mp.mpf(2) ** -20))
+        else:
+            lo = hi = mp.mpf(0)
+            step = mp.mpf(1)
+            if h(hi) > 0:
+                while h(hi) > 0:
+                    lo, hi, step = hi, hi + step, 2 * step
+            else:
+                while h(lo) < 0:
+                    hi, lo, step = lo, lo - step, 2 * step
+            u = mp.findroot(h, (lo, hi), solver="anderson")
+        assert abs(h(u)) < mp.mpf(10) ** (-DPS + 8)
+        return mp.exp(u)
+
+
+def rel_err(got, ref) -> float:
+    """max |got/ref - 1| (ref may be mpf or a list of them), evaluated in mpmath."""
+    got = np.atleast_1d(np.asarray(got, dtype=np.float64))
+    ref = ref if isinstance(ref, list | tuple | np.ndarray) else [ref]
+    with mp.workdps(DPS):
+        return max(float(abs(mp.mpf(float(g)) / mp.mpf(r) - 1)) for g, r in zip(got, ref))
+
+
+# ======================================================================================
+# Module-level jitted helpers (shared, so each scene structure compiles once per dtype).
+# ======================================================================================
+log_gain_jit = jax.jit(lrfcal.log_gain)
+log_fraction_jit = jax.jit(log_fraction_on_target)
+max_range_jit = jax.jit(lrfcal.max_range)
+
+
+def tangent(scene: Scene, key: str) -> Scene:
+    """A tangent Scene: 1 in params[key] (SI units), 0 elsewhere."""
+    t = {k: jnp.zeros_like(v) for k, v in scene.params.items()}
+    t[key] = jnp.ones_like(scene.params[key])
+    return Scene(t, scene.config, scene.source)
+
+
+# ======================================================================================
+# Kruapech (2010) Table 1 and the Voxtel (2018) example.
+# ======================================================================================
+K_RANGES_KM = (0.5, 1.0, 2.0, 3.0, 4.0)
+K_P_DETECTOR_W = (1.214e-5, 2.745e-6, 4.726e-7, 1.141e-7, 3.469e-8)  # "before correction"
+K_C = (0.0025, 0.01, 0.06, 0.26, 0.87)
+K_C_LAST_DIGIT = (1e-4, 1e-2, 1e-2, 1e-2, 1e-2)  # one unit of the last printed digit
+K_MIN_POWER_W = 30e-9
+
+
+@pytest.fixture(scope="module")
+def kruapech():
+    return lrfcal.with_params(lrfcal.load_scene(MODELS / "kruapech2010.toml"), C=1.0)
+
+
+@pytest.fixture(scope="module")
+def voxtel_doc():
+    return tomllib.loads((MODELS / "voxtel2018.toml").read_text())
+
+
+def test_kruapech_table1_p_detector(kruapech):
+    """K Table 1, P_detector before correction (C = 1) by K(21), to its 4 printed figures."""
+    got = np.asarray(lrfcal.received_signal(kruapech, 1e3 * np.asarray(K_RANGES_KM)))
+    for p, printed in zip(got, K_P_DETECTOR_W):
+        assert float(f"{p:.3e}") == printed
+
+
+def test_kruapech_table1_c_row(kruapech):
+    """K(25): C = 30 nW / P_detector, against K Table 1's C row.
+
+    Two checks. (1) Our C equals 30 nW / P_printed to 1e-3 relative: P_printed carries 4
+    figures, i.e. a rounding error <= 5e-4/1.141 < 4.4e-4 relative. (2) Our C equals the
+    printed C within one unit of its last printed digit. Erratum: at 4 km K prints
+    C = 0.87, but 30e-9 / 3.469e-8 = 0.8648, which rounds to 0.86; the printed value is
+    one unit high in its last digit, so (2) is as tight as the table allows there.
+    PHYSICS.md §7 also states the unrounded values at 1 km (0.0109) and 2 km (0.0635).
+    """
+    ranges = 1e3 * np.asarray(K_RANGES_KM)
+    c_ours = np.asarray(K_MIN_POWER_W / lrfcal.received_signal(kruapech, ranges))
+    c_printed_p = K_MIN_POWER_W / np.asarray(K_P_DETECTOR_W)
+    np.testing.assert_allclose(c_ours, c_printed_p, rtol=1e-3)
+    for c, printed, unit in zip(c_ours, K_C, K_C_LAST_DIGIT):
+        assert abs(c - printed) <= unit
+    assert round(0.8648, 2) == 0.86 != K_C[-1]  # the erratum, stated as arithmetic
+    assert round(c_ours[1], 4) == 0.0109 and round(c_ours[2], 4) == 0.0635
+
+
+def test_voxtel_overfill_range(voxtel_doc):
+    """V Table 1 lists R_OF = 2.6 km = sqrt(A/(πφ²)) = 2595 m, without the cos 30° of
+    V(7); with it (tilt foreshortens the target) R_OF = 2415 m (PHYSICS.md §2)."""
+    with_cos = lrfcal.parse_scene(voxtel_doc, path="test")
+    assert float(f"{float(lrfcal.overfill_range(with_cos)):.4g}") == 2415.0
+    doc = {**voxtel_doc, "target": {**voxtel_doc["target"], "tilt_shrinks_target": False}}
+    without = lrfcal.parse_scene(doc, path="test")
+    r_of = float(lrfcal.overfill_range(without))
+    assert float(f"{r_of:.4g}") == 2595.0
+    assert round(r_of / 1e3, 1) == 2.6  # the value V Table 1 prints
+    # For a flat-top beam the crossover range is V's R_OF itself.
+    assert float(lrfcal.crossover_range(with_cos)) == pytest.approx(
+        float(lrfcal.overfill_range(with_cos)), rel=1e-15
+    )
+
+
+def test_voxtel_solar_background_flux(voxtel_doc):
+    """V(25) with V's example (0.26 W/m²/nm, 10 nm, ρ 0.3, ω 10 mrad, D 50 mm): "about
+    38 nW"; also the formula (π/16)E_λΔλρω²D² evaluated here in SI."""
+    doc = {
+        **voxtel_doc,
+        "receiver": {**voxtel_doc["receiver"], "aperture_diameter_mm": 50},
+        "background": {
+            "spectral_irradiance_W_m2_nm": 0.26,
+            "filter_bandwidth_nm": 10,
+            "field_of_view_mrad": 10,
+            "reflectance": 0.3,
+            "integration_time_ns": 10,
+        },
+    }
+    flux = float(lrfcal.background_flux_W(lrfcal.parse_scene(doc, path="test")))
+    assert round(flux * 1e9) == 38
+    assert flux == pytest.approx(math.pi / 16 * 0.26 * 10 * 0.3 * 0.01**2 * 0.05**2, rel=1e-14)
+
+
+@pytest.mark.parametrize("wavelength_nm", [1534.0, 1550.0])
+def test_photon_energy_codata(voxtel_doc, wavelength_nm):
+    """E_ph = hc/λ with CODATA h, c (V(16)). V Table 1 prints 1.28e-19 J for 1534 nm;
+    that is the 1550 nm value, 1534 nm gives 1.295e-19 J (PHYSICS.md §3)."""
+    doc = {**voxtel_doc, "transmitter": {**voxtel_doc["transmitter"]}}
+    doc["transmitter"]["wavelength_nm"] = wavelength_nm
+    e = float(lrfcal.photon_energy(lrfcal.parse_scene(doc, path="test")))
+    assert e == pytest.approx(H_PLANCK * C_LIGHT / (wavelength_nm * 1e-9), rel=1e-15)
+    printed = {1534.0: 1.295e-19, 1550.0: 1.28e-19}[wavelength_nm]
+    assert float(f"{e:.{3 if wavelength_nm == 1550.0 else 4}g}") == printed
+
+
+# ======================================================================================
+# Limits of the Gaussian beam (PHYSICS.md §2).
+# ======================================================================================
+def test_gaussian_circle_near_limit_is_k13(kruapech):
+    """R << R0: K(21) -> K(13), G = T²ρη_tη_r D²/(16R²) (cos φ = 0.5 and 2π sr folded in).
+
+    Derived bound: G_K21/G_K13 = 1 - exp(-x), x = 2r²/(θR)², so the deficit is exp(-x)
+    (7e-13 at 500 m, 0 to round-off below 300 m)."""
+    r_t, theta, d, alpha = 1.15, 0.6e-3, 45e-3, 0.1e-3  # K Table 1 parameters (SI)
+    ranges = np.array([1.0, 10.0, 100.0, 300.0, 500.0])
+    k13 = np.exp(-2 * alpha * ranges) * 0.21 * 0.85 * 0.45 * d**2 / (16 * ranges**2)
+    ratio = np.asarray(lrfcal.link_gain(kruapech, ranges)) / k13
+    x = 2 * r_t**2 / (theta * ranges) ** 2
+    assert np.all(np.abs(ratio - 1.0) <= np.exp(-x) + 4e-15)
+
+
+def test_gaussian_circle_far_limit_is_twice_flat_top():
+    """R >> R0: 1 - exp(-x) -> x = 2r²/(θR)², twice the flat-top disc r²/(θR)².
+
+    Derived bound: G_gauss/G_flat = 2(1 - e^-x)/x with 1 - x/2 < (1 - e^-x)/x < 1, so
+    |ratio/2 - 1| < x/2 = (R0/R)² with R0 = r/θ: 1e-6 at R = 1000 R0, 1e-8 at 1e4 R0
+    (plus 1e-14 for the round-off of exp(log G_gauss - log G_flat))."""
+    gauss = kind_spec("circle", "gaussian", alpha_per_km=0.0)
+    flat = gauss.replace(beam="flat_top")
+    r0 = 1.0 / 0.5e-3
+    ranges = np.array([1e3, 1e4]) * r0
+    ratio = np.exp(
+        np.asarray(log_gain_jit(gauss.scene(), ranges) - log_gain_jit(flat.scene(), ranges))
+    )
+    dev = np.abs(ratio / 2.0 - 1.0)
+    assert dev[0] <= 1e-6 + 1e-14 and dev[1] <= 1e-8 + 1e-14
+    # and the flat-top disc itself is r²/(θR)² there (no cap active)
+    log_f = log_fraction_jit(flat.scene(), jnp.log(ranges))
+    np.testing.assert_allclose(np.exp(log_f), (r0 / ranges) ** 2, rtol=1e-14)
+
+
+def _log_f(spec: Spec, ranges):
+    return np.asarray(log_fraction_jit(spec.scene(), jnp.log(jnp.asarray(ranges))))
+
+
+def test_ellipse_quadrature_equals_circle_when_a_equals_b():
+    """a = b: ρ(ψ) ≡ a, the quadrature mean is exp(-2a²/w²) at every node, so the
+    ellipse must equal the exact circle formula 1 - exp(-2r²/w²) to round-off."""
+    circle = Spec(shape="circle", size=(1.3,))
+    ellipse = Spec(shape="ellipse", size=(1.3, 1.3))
+    ranges = np.logspace(0, 7, 57)
+    np.testing.assert_allclose(
+        np.exp(_log_f(ellipse, ranges)), np.exp(_log_f(circle, ranges)), rtol=1e-14
+    )
+
+
+# w/b from deep underfill (F = 1 - 1e-20) to the far field (F ~ 1e-7).
+ELLIPSE_W_OVER_B = (0.3, 1.0, 2.0, 3.0, 6.0, 30.0, 1e4)
+
+
+@pytest.fixture(scope="module")
+def ellipse_reference():
+    a, b = 3.0, 1.0
+    with mp.workdps(DPS):
+        return [mp_ellipse_fraction(a, b, (k * b) ** 2) for k in ELLIPSE_W_OVER_B]
+
+
+def test_ellipse_quadrature_vs_mpmath(ellipse_reference):
+    """a = 3b: the trapezoid rule on the periodic integrand converges geometrically; the
+    nearest singularity of ρ(ψ)² is at Im ψ = atanh(b/a) = 0.347, so 4n nodes on [0, 2π)
+    give ~exp(-4n·0.347): ~4e-10 at n = 16 (the default), ~1e-19 at n = 32. Assert
+    rel <= 1e-10 with 32 nodes on a quarter period and <= 1e-6 with the default 16."""
+    b, theta = 1.0, 0.5e-3
+    ranges = np.array(ELLIPSE_W_OVER_B) * b / theta  # w = θR
+    for nodes, tol in ((32, 1e-10), (None, 1e-6)):
+        spec = Spec(shape="ellipse", size=(3.0, b), alpha_per_km=None, ellipse_nodes=nodes)
+        got = np.exp(_log_f(spec, ranges))
+        assert rel_err(got, ellipse_reference) <= tol, nodes
+
+
+def test_ellipse_equal_area_exact_in_both_limits():
+    """Equal-area circle 1 - exp(-2ab/w²): near (w -> 0) both it and the quadrature are
+    1 - O(exp(-2b²/w²)); far (w -> ∞) both are 2ab/w²·(1 + O(ab/w²)) because the mean of
+    ρ(ψ)² over ψ is exactly ab. Between, they differ (it is approximate)."""
+    quad = Spec(shape="ellipse", size=(3.0, 1.0), ellipse_nodes=32)
+    eq = quad.replace(ellipse_method="equal_area", ellipse_nodes=None)
+    theta = 0.5e-3
+    near = np.array([0.05, 0.1]) / theta  # w/b = 0.05, 0.1
+    far = np.array([1e4, 1e5]) / theta
+    for ranges, bound in ((near, 1e-15), (far, 10 * 2 * 3.0 / 1e8)):
+        diff = np.abs(_log_f(eq, ranges) - _log_f(quad, ranges))
+        assert np.all(diff <= bound)
+    mid = np.array([2.0]) / theta
+    assert abs(_log_f(eq, mid) - _log_f(quad, mid))[0] > 1e-3
+
+
+def mp_rectangle_integral(a, b, w):
+    """∫∫_{|x|<a,|y|<b} (2/(πw²)) exp(-2(x²+y²)/w²) dx dy: the normalised Gaussian
+    intensity integrated over the rectangle, by 2-D Gauss-Legendre in mpmath (one quadrant
+    times 4, subintervals split at w, 2w, 4w where the integrand bends)."""
+    with mp.workdps(DPS):
+        a, b, w = mp.mpf(a), mp.mpf(b), mp.mpf(w)
+
+        def f(x, y):
+            return 8 / (mp.pi * w**2) * mp.exp(-2 * (x * x + y * y) / w**2)
+
+        def pts(half):
+            return [0] + [k * w for k in (1, 2, 4) if k * w < half] + [half]
+
+        return mp.quad(f, pts(a), pts(b), method="gauss-legendre")
+
+
+@pytest.mark.parametrize("w_m", [0.5, 1.0, 2.0, 5.0, 50.0])
+def test_rectangle_erf_product_vs_2d_integral(w_m):
+    """F = erf(√2a/w)·erf(√2b/w) (exact, separable) against the 2-D integral in mpmath,
+    for a 3 m x 1.2 m rectangle at w from 0.5 m (F ≈ 0.98) to 50 m (F ≈ 9e-4)."""
+    spec = Spec(shape="rectangle", size=(3.0, 1.2), alpha_per_km=None)
+    r = w_m / 0.5e-3
+    got = np.exp(_log_f(spec, [r]))
+    assert rel_err(got, mp_rectangle_integral(1.5, 0.6, w_m)) <= 1e-13
+
+
+# ======================================================================================
+# Property tests over random valid scenes.
+# ======================================================================================
+PROPERTY_RANGES = np.logspace(0.0, 6.0, 25)  # 1 m to 1000 km
+
+
+@st.composite
+def random_specs(draw):
+    """A valid scene: any kind and beam, target 1 mm-1 km, ρ and cos φ 1e-3-1,
+    σ 0 (exactly, sometimes) to 62.6 km⁻¹ (V Table 2 heavy fog), θ 0.03-20 mrad."""
+    kind = draw(st.sampled_from(sorted(KINDS)))
+    beam = draw(st.sampled_from(BEAMS))
+    log10 = st.floats(-1.0, 1.0)
+    spec = kind_spec(
+        kind,
+        beam,
+        scale=10 ** draw(st.floats(-3.0, 3.0)),
+        rho=10 ** draw(st.floats(-3.0, 0.0)),
+        cos_phi=10 ** draw(st.floats(-3.0, 0.0)),
+        alpha_per_km=draw(st.one_of(st.just(0.0), st.floats(0.0, 62.6))),
+        theta_mrad=10 ** draw(st.floats(-1.5, 1.3)),
+        aperture_mm=draw(st.floats(10.0, 300.0)),
+        C=10 ** draw(st.floats(-3.0, 0.0)),
+    )
+    if spec.shape in ("ellipse", "rectangle"):  # random aspect ratio
+        s = spec.size
+        spec = spec.replace(size=(s[0] * 10 ** draw(log10), s[1]))
+    return spec
+
+
+@jax.jit
+def _link_properties(scene, t_rho, t_ext, ranges):
+    """log G, d log G/d log R, d log G/dρ, d log G/dσ (float64), and log G in float32."""
+
+    def lg(s, r):
+        return lrfcal.log_gain(s, r)
+
+    log_g, slope = jax.jvp(
+        lambda u: lg(scene, jnp.exp(u)), (jnp.log(ranges),), (jnp.ones_like(ranges),)
+    )
+    _, d_rho = jax.jvp(lambda s: lg(s, ranges), (scene,), (t_rho,))
+    _, d_ext = jax.jvp(lambda s: lg(s, ranges), (scene,), (t_ext,))
+    log_g32 = lg(scene.astype(jnp.float32), ranges.astype(jnp.float32))
+    return log_g, slope, d_rho, d_ext, log_g32
+
+
+#: float32 tolerance on log G, relative to |log G|. Every term of log G (log C, log η,
+#: log ρ_eff, log(D²/4), -2 log R, -2σR, log F) is <= 0 for these scenes (C, η, ρ ≤ 1,
+#: D < 2 m, R ≥ 1 m), so |log G| is the sum of their magnitudes and |log G| >= 2.5. Each
+#: term carries an absolute error of a few eps32 (1.2e-7) from the rounding of its
+#: inputs, and log F at most its argument's relative error (d log F/d log x <= 1), which
+#: is <= |log x|·eps32; the sum adds ~10 eps32·|log G|. That bounds the error by
+#: ~3e-6·|log G|; 1e-5 leaves a 3x margin.
+LOG_G_RTOL_F32 = 1e-5
+
+
+@given(random_specs())
+def test_link_gain_properties(spec):
+    """Over random scenes, for R from 1 m to 1000 km: log G finite; G > 0 wherever
+    float64 can represent it; strictly decreasing; the log-log slope within the derived
+    bounds -4 - 2σR <= d log G/d log R <= -2 (Ω gives -2, T² gives -2σR, F gives
+    [-2, 0] for every beam and target); d log G/dρ = 1/ρ and d log G/dσ = -2R exactly
+    (ρ and T² are plain factors); float32 matches float64 to LOG_G_RTOL_F32."""
+    scene = spec.scene()
+    ranges = jnp.asarray(PROPERTY_RANGES)
+    out = _link_properties(
+        scene, tangent(scene, "reflectance"), tangent(scene, "extinction_per_m"), ranges
+    )
+    log_g, slope, d_rho, d_ext, log_g32 = (np.asarray(x, np.float64) for x in out)
+    sigma = spec.alpha_per_km * 1e-3
+    assert np.all(np.isfinite(log_g)) and np.all(np.isfinite(slope))
+    g = np.exp(log_g)
+    assert np.all(g[log_g > -700] > 0)
+    assert np.all(np.diff(log_g) < 0)
+    assert np.all(slope <= -2.0 * (1 - 1e-12))
+    assert np.all(slope >= (-4.0 - 2.0 * sigma * PROPERTY_RANGES) * (1 + 1e-12))
+    np.testing.assert_allclose(d_rho, 1.0 / spec.rho, rtol=1e-12)
+    np.testing.assert_allclose(d_ext, -2.0 * PROPERTY_RANGES, rtol=1e-12)
+    assert np.all(np.isfinite(log_g32))
+    assert np.all(np.abs(log_g32 - log_g) <= LOG_G_RTOL_F32 * np.abs(log_g))
+
+
+def test_no_atmosphere_equals_zero_extinction():
+    """A scene without [atmosphere] has T = 1: the same G as σ = 0 exactly."""
+    with_atm = kind_spec("ellipse", alpha_per_km=0.0)
+    without = with_atm.replace(alpha_per_km=None)
+    ranges = jnp.asarray(PROPERTY_RANGES)
+    np.testing.assert_array_equal(
+        log_gain_jit(with_atm.scene(), ranges), log_gain_jit(without.scene(), ranges)
+    )
+    assert not any(e.startswith("atmosphere") for e in without.scene().effects)
+
+
+# ======================================================================================
+# Dynamic range: G down to 1e-30 against mpmath.
+# ======================================================================================
+@pytest.mark.parametrize("beam", BEAMS)
+@pytest.mark.parametrize("kind", sorted(KINDS))
+@pytest.mark.parametrize("alpha_per_km", [0.0, 62.6])
+def test_gain_down_to_1e30_vs_mpmath(kind, beam, alpha_per_km):
+    """At the range where G = 1e-30 (in vacuum: the far field; in heavy fog: ~0.5 km),
+    G agrees with mpmath to 1e-12 relative: log G ≈ -69 is accumulated with ~10 eps
+    absolute error, i.e. ~1e-14 on G; nothing is formed in linear scale."""
+    spec = kind_spec(kind, beam, alpha_per_km=alpha_per_km)
+    with mp.workdps(DPS):
+        r30 = mp_root(spec.replace(th_J=spec.tx_J * 1e-30))
+        ranges = [float(r30 * k) for k in (mp.mpf("0.5"), 1, 2)]
+        ref = [mp.exp(mp_log_gain(spec, r)) for r in ranges]
+    got = np.exp(np.asarray(log_gain_jit(spec.scene(), jnp.asarray(ranges))))
+    assert rel_err(got, ref) <= 1e-12
