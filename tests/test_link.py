@@ -176,14 +176,20 @@ def _half_axes(spec: Spec, num=mp.mpf):
 def mp_ellipse_fraction(a, b, w2):
     """1 - (1/2π)∫₀^{2π} exp(-2ρ(ψ)²/w²) dψ, ρ(ψ) = ab/sqrt(b²cos²ψ + a²sin²ψ),
     by mpmath's adaptive tanh-sinh quadrature. ρ(ψ) is even and π-periodic, so the mean
-    over [0, π/2] is the mean over [0, 2π]; -expm1 keeps 1 - exp accurate when small."""
+    over [0, π/2] is the mean over [0, 2π]; -expm1 keeps 1 - exp accurate when small.
+    With a ≥ b (swapping shifts ψ by π/2) ρ varies on the scale b/a near ψ = 0, so the
+    interval is split at (b/a)·10^k: an elongated ellipse stays resolved."""
     a, b, w2 = mp.mpf(a), mp.mpf(b), mp.mpf(w2)
+    a, b = max(a, b), min(a, b)
 
     def f(psi):
         rho2 = (a * b) ** 2 / ((b * mp.cos(psi)) ** 2 + (a * mp.sin(psi)) ** 2)
         return -mp.expm1(-2 * rho2 / w2)
 
-    return mp.quad(f, [0, mp.pi / 4, mp.pi / 2]) * 2 / mp.pi
+    pts = [mp.mpf(0)]
+    while (edge := b / a * mp.mpf(10) ** (len(pts) - 1)) < mp.pi / 4:
+        pts.append(edge)
+    return mp.quad(f, [*pts, mp.pi / 2]) * 2 / mp.pi
 
 
 def mp_fraction(spec: Spec, r):

@@ -10,7 +10,11 @@ from lrfcal.detection import (
     range_at_probability,
     signal_ratio_at_probability,
 )
+from lrfcal.data import ObservationError, Observations, load_observations
 from lrfcal.effects.receiver import background_flux_W, photon_energy, threshold
+from lrfcal.forecast import ForecastError, forecast
+from lrfcal.inference.calibrate import calibrate, read_posterior, write_posterior
+from lrfcal.inference.priors import PriorError, load_priors
 from lrfcal.link import link_gain, log_gain, log_received_signal, received_signal
 from lrfcal.rmax import (
     ClosedForm,
@@ -29,6 +33,8 @@ from lrfcal.special import lambertw, log1mexp
 __version__ = "0.1.0"
 
 __all__ = [
+    "ForecastError", "forecast", "ObservationError", "Observations", "PriorError", "calibrate", "load_observations",
+    "load_priors", "read_posterior", "write_posterior",
     "ClosedForm",
     "MaxRange",
     "Scene",

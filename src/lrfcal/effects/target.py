@@ -5,7 +5,7 @@ target      flat-top cone, radius w       Gaussian beam, 1/e² radius w
 =========== ============================ =============================================
 extended    1                             1
 circle r    min(1, r²/w²)                 1 - exp(-2r²/w²)                       K(18)
-ellipse a,b min(1, ab/w²)                 1 - <exp(-2ρ(ψ)²/w²)>_ψ (trapezoid in ψ)
+ellipse a,b min(1, ab/w²)                 1 - <exp(-2ρ(ψ)²/w²)>_ψ  (quadrature)
 rectangle   min(1, 4ab/(πw²))  V(14)      erf(√2a/w) erf(√2b/w)          (exact)
 =========== ============================ =============================================
 
@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
+from jax.scipy import special as jsp_special
 
 from lrfcal.effects.beam import log_beam_radius_sq
 from lrfcal.special import log1mexp, log_erf
@@ -78,19 +80,89 @@ def inscribed_radius(scene):
     return scene.params["radius_m"]
 
 
-def _log_ellipse_quadrature(a, b, log_w2, n: int):
-    """log of 1 - mean_ψ exp(-2ρ(ψ)²/w²), midpoint (= periodic trapezoid) rule.
+def _ellipse_switch(n: int) -> float:
+    """a/w above which the Gauss-Hermite rule replaces the periodic one (n = ellipse_nodes).
 
-    ρ(ψ)² = a²b²/(b²cos²ψ + a²sin²ψ) has period π and mirror symmetry, so ``n`` midpoints
-    on a quarter period equal the trapezoid rule with 4n nodes on [0, 2π).
+    The periodic rule with 2n midpoints is exact to round-off up to a/w ≈ 0.22·2n + 0.3;
+    the Gauss-Hermite rule is exact to ~exp(-2(a/w)²), i.e. round-off from a/w ≈ 4."""
+    return min(4.5, max(1.5, 0.44 * n + 0.3))
+
+
+def _erf_over_x(z):
+    """erf(z)/z for z ≥ 0, finite at 0 (series 2/√π·(1 - z²/3) below 1e-4)."""
+    small = z < 1e-4
+    z_safe = jnp.where(small, 1.0, z)
+    series = (2.0 / math.sqrt(math.pi)) * (1.0 - jnp.square(z) / 3.0)
+    return jnp.where(small, series, jsp_special.erf(z_safe) / z_safe)
+
+
+def _log_ellipse_quadrature(a, b, log_w2, n: int):
+    r"""log F for a Gaussian beam (1/e² radius w) centred on an ellipse, semi-axes a, b.
+
+    F = P(X²/a² + Y²/b² ≤ 1) for X, Y iid N(0, w²/4), which equals PHYSICS.md's
+    :math:`1 - (1/2π)\int_0^{2π} \exp(-2ρ(ψ)^2/w^2)\,dψ`. That polar form is *not* used:
+    for an elongated ellipse (a ≫ b, e.g. a circle at grazing incidence) its integrand
+    has poles at Im ψ ≈ b/a and needs ≫ a/b nodes. Conditioning on X instead, with a ≥ b
+    the long semi-axis,
+
+    .. math:: F = \int_{-a}^{a} φ_{w/2}(x)\,
+              \operatorname{erf}\big(\sqrt2\,b\sqrt{1 - x^2/a^2}/w\big)\,dx,
+
+    whose difficulty depends on a/w only, never on b/a:
+
+    * a/w ≤ κ (far and crossover): x = a sin θ gives an entire π-periodic integrand,
+      :math:`F = 2\,(ab/w^2)\,\langle 2\cos^2θ\, e^{-2a^2\sin^2θ/w^2}\,
+      \tfrac{\sqrt\pi}{2}\tfrac{\operatorname{erf}(z)}{z}\rangle_θ`, z = √2 b cos θ/w,
+      by 2n midpoints on [0, π/2] (the trapezoid rule on the period: geometric
+      convergence). Written as 2ab/w² times a mean that tends to 1, it stays accurate
+      in log space however small F is.
+    * a/w > κ (near): Gauss-Hermite in x with 2n nodes (n by symmetry); the square-root
+      kink of the integrand at |x| = a lies ≥ √2·κ standard deviations out.
+
+    Both rules are evaluated (branch-free) and selected with a double ``where``.
+    κ = :func:`_ellipse_switch` (4.5 for n ≥ 10); with n = 16 the relative error is at
+    round-off for every a, b, w (tests/test_link.py checks it against mpmath).
     """
-    psi = (jnp.arange(n, dtype=log_w2.dtype) + 0.5) * (0.5 * math.pi / n)
-    c2, s2 = jnp.square(jnp.cos(psi)), jnp.square(jnp.sin(psi))
-    a2 = jnp.square(a)[..., None]
-    b2 = jnp.square(b)[..., None]
-    log_rho2 = jnp.log(a2) + jnp.log(b2) - jnp.log(b2 * c2 + a2 * s2)
-    x = jnp.exp(jnp.log(2.0) + log_rho2 - log_w2[..., None])
-    return jnp.log(jnp.mean(-jnp.expm1(-x), axis=-1))
+    dtype = log_w2.dtype
+    log_w = 0.5 * log_w2
+    log_k = jnp.log(jnp.maximum(a, b)) - log_w  # log(a/w), a the long semi-axis
+    log_beta = jnp.log(jnp.minimum(a, b)) - log_w  # log(b/w)
+    near = log_k > math.log(_ellipse_switch(n))
+
+    # Far/crossover rule on safe inputs (a/w := 1 where not selected; b/w ≤ a/w kept).
+    log_k_f = jnp.where(near, 0.0, log_k)
+    log_beta_f = jnp.where(near, log_beta - log_k, log_beta)
+    m = 2 * n
+    theta = (np.arange(m) + 0.5) * (0.5 * math.pi / m)
+    c = jnp.asarray(np.cos(theta), dtype)
+    s = jnp.asarray(np.sin(theta), dtype)
+    k_f, beta_f = jnp.exp(log_k_f)[..., None], jnp.exp(log_beta_f)[..., None]
+    terms = (
+        jnp.square(c)
+        * jnp.exp(-2.0 * jnp.square(k_f * s))
+        * _erf_over_x(math.sqrt(2.0) * beta_f * c)
+    )
+    # 2ab/w² · mean(2 cos²θ e^{..} (√π/2) erf(z)/z): the mean -> 1 as w -> ∞.
+    log_far = (
+        math.log(2.0)
+        + log_k_f
+        + log_beta_f
+        + jnp.log(math.sqrt(math.pi) * jnp.mean(terms, axis=-1))
+    )
+
+    # Near rule on safe inputs (a/w := 2κ where not selected).
+    log_k_n = jnp.where(near, log_k, math.log(2.0 * _ellipse_switch(n)))
+    log_beta_n = jnp.where(near, log_beta, log_beta - log_k + log_k_n)
+    z, wz = np.polynomial.hermite.hermgauss(m)
+    z = jnp.asarray(z[n:], dtype)  # the n positive nodes; the rule is symmetric
+    wz = jnp.asarray(2.0 * wz[n:] / math.sqrt(math.pi), dtype)
+    t2 = jnp.square(z / (math.sqrt(2.0) * jnp.exp(log_k_n)[..., None]))  # (x/a)², x = (w/√2) z
+    inside = t2 < 1.0
+    root = jnp.where(inside, jnp.sqrt(jnp.where(inside, 1.0 - t2, 1.0)), 0.0)
+    arg = math.sqrt(2.0) * jnp.exp(log_beta_n)[..., None] * root
+    log_near = jnp.log(jnp.sum(wz * jsp_special.erf(arg), axis=-1))
+
+    return jnp.where(near, log_near, log_far)
 
 
 def log_fraction_on_target(scene, log_r):

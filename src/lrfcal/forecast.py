@@ -1,0 +1,379 @@
+r"""Forecasts: push posterior draws through the forward model for any (new) scene.
+
+For each posterior draw θ_s the scene gives R_max(θ_s) and P_d(R; θ_s). Then
+
+* ``model_max_range_m``: R_max per draw (epistemic: parameter uncertainty only);
+* ``max_range_m``: posterior-predictive R_max, R_max·exp(σ_obs·ε) (adds the scatter of
+  one observation);
+* ``p_detect``: E_θ[P_d(R)], the predictive probability that one shot detects; the
+  band ``p_detect_lo``/``p_detect_hi`` is the credible interval of P_d(R; θ) over θ;
+* the variance of one shot's outcome splits exactly (law of total variance) as
+  ``p̄(1-p̄) = Var_θ[P_d] (epistemic) + E_θ[P_d(1-P_d)] (aleatoric, shot to shot)``;
+* ``range_at_pd_m``: R where P_d = p per draw; ``range_at_pd_credible_m`` is the range
+  within which P_d ≥ p holds with the requested credibility (its (1-c) quantile);
+* ``p_exceeds_required``: P(R_max > required range).
+
+Overrides sweep conditions: each override may be a list, which adds a dimension named
+after it. Draws are processed in fixed-size chunks (bounded memory, one compile), and
+each chunk is sharded over the available devices (``jax.sharding``).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from lrfcal.detection import detection_probability, range_at_probability
+from lrfcal.effects.atmosphere import reported_range_factor
+from lrfcal.rmax import max_range
+from lrfcal.scene import Scene, SceneError, parse_scene, resolve_field, validate_override
+from lrfcal.scene import with_params as _with_params
+
+__all__ = ["forecast", "posterior_draws", "sobol_first_order", "uncertainty_budget",
+           "ForecastError"]
+
+PARAMS = ("C", "rho", "alpha_per_km", "cos_phi")
+
+
+class ForecastError(ValueError):
+    """Bad forecast request (unknown field, bad override, unknown group)."""
+
+
+def scene_from_posterior(posterior) -> Scene:
+    import tomllib
+
+    text = posterior.attrs["scene_toml"]
+    return parse_scene(tomllib.loads(text), posterior.attrs.get("scene_path", "<posterior>"),
+                       text)
+
+
+def posterior_draws(posterior, group: dict[str, str] | None = None, *, max_draws: int | None
+                    = None, seed: int = 0, skip=()) -> dict[str, np.ndarray]:
+    """Flat draws {name: (S,)} of C, rho, alpha_per_km, cos_phi, sigma_obs.
+
+    A per-group parameter needs its group chosen (``group={"condition": "haze"}``); a
+    partially pooled one may take ``"new"``: fresh draws from the population.
+    """
+    post = posterior["posterior"].to_dataset()
+    free = json.loads(posterior.attrs.get("free_parameters", "[]"))
+    priors = json.loads(posterior.attrs.get("priors_json", "{}"))
+    group = dict(group or {})
+    rng = np.random.default_rng(seed)
+    out = {}
+    n = post.sizes["chain"] * post.sizes["draw"]
+    for name in [*free, "sigma_obs"]:
+        if name not in post.data_vars or name in skip:
+            continue
+        da = post[name]
+        dims = [d for d in da.dims if d not in ("chain", "draw")]
+        if not dims:
+            out[name] = da.values.reshape(n)
+            continue
+        dim = dims[0]
+        labels = [str(x) for x in da.coords[dim].values]
+        if dim not in group:
+            raise ForecastError(f"{name} is per {dim} ({', '.join(labels)}): choose one with "
+                                f"group {dim}=<label>" + (" or new" if priors.get(name, {})
+                                                          .get("pool") else ""))
+        lab = group[dim]
+        if lab == "new":
+            if priors.get(name, {}).get("pool") != "partial":
+                raise ForecastError(f"{name}: a new {dim} needs partial pooling "
+                                    "(pool = \"partial\")")
+            centre = post[f"{name}_pop"].values.reshape(n)
+            tau = post[f"{name}_tau"].values.reshape(n)
+            from lrfcal.inference.model import _link
+            from lrfcal.inference.priors import parse_priors
+
+            pr = parse_priors({name: {"dist": priors[name]["family"], **priors[name]["args"]}}
+                              )[name]
+            fwd, inv = _link(pr)
+            z = rng.standard_normal(n)
+            out[name] = np.asarray(inv(fwd(jnp.asarray(centre)) + tau * z))
+        else:
+            if lab not in labels:
+                raise ForecastError(f"{name}: unknown {dim} {lab!r} (known: "
+                                    f"{', '.join(labels)})")
+            out[name] = da.sel({dim: da.coords[dim].values[labels.index(lab)]}).values.reshape(n)
+    if max_draws is not None and n > max_draws:
+        idx = rng.choice(n, max_draws, replace=False)
+        out = {k: v[idx] for k, v in out.items()}
+    return out
+
+
+def _sweep(scene: Scene, overrides: dict):
+    """Validate overrides; return (names, grids) with each grid a 1-D float array."""
+    names, grids = [], []
+    for key, val in overrides.items():
+        try:
+            resolve_field(key)
+        except SceneError as e:
+            raise ForecastError(str(e)) from None
+        arr = np.atleast_1d(np.asarray(val, float))
+        if arr.ndim != 1 or arr.size == 0:
+            raise ForecastError(f"{key}: expected a number or a list of numbers")
+        for v in arr:
+            try:
+                validate_override(scene, key, float(v), "override")
+            except SceneError as e:
+                raise ForecastError(str(e)) from None
+        names.append(key)
+        grids.append(arr)
+    return names, grids
+
+
+@functools.lru_cache(maxsize=32)
+def _kernel(config_key, n_sweep_dims: int, p: float, has_sigma: bool):
+    """Jitted per-chunk forecast: (scene, draws, ranges, eps) -> arrays (..., S[, R])."""
+
+    def run(scene, ranges, eps, sigma):
+        r = max_range(scene)
+        model_r = r.range_m
+        if scene.config.refraction:
+            model_r = model_r * reported_range_factor(scene)
+        pred = model_r * jnp.exp(sigma * eps) if has_sigma else model_r
+        pd = detection_probability(
+            Scene({k: (v[..., None] if jnp.ndim(v) else v) for k, v in scene.params.items()},
+                  scene.config, scene.source), ranges) if ranges is not None else None
+        rp = range_at_probability(scene, p).range_m if p is not None else None
+        return model_r, pred, r.status, pd, rp
+
+    return jax.jit(run)
+
+
+def _shard(x, devices):
+    if len(devices) <= 1 or x.shape[-1] % len(devices):
+        return x
+    mesh = Mesh(np.asarray(devices), ("draw",))
+    spec = PartitionSpec(*([None] * (x.ndim - 1)), "draw")
+    return jax.device_put(x, NamedSharding(mesh, spec))
+
+
+def forecast(posterior, scene: Scene | None = None, ranges_m=None, *, p: float | None = 0.9,
+             credibility: float = 0.95, required_range_m: float | None = None,
+             group: dict[str, str] | None = None, quantiles=(0.05, 0.5, 0.95),
+             max_draws: int | None = 4000, chunk: int = 1000, seed: int = 0,
+             devices=None, **overrides) -> xr.Dataset:
+    """Probabilistic forecast for ``scene`` (default: the calibrated one).
+
+    Args:
+        posterior: a DataTree from :func:`lrfcal.calibrate` / :func:`lrfcal.read_posterior`.
+        scene: the scene to forecast (another target, receiver, ...).
+        ranges_m: ranges [m] for P_d(R); None skips P_d.
+        p, credibility: R_p where P_d = p, and the range holding with that credibility.
+        required_range_m: adds ``p_exceeds_required``.
+        group: choose groups of per-group parameters, e.g. ``{"condition": "haze"}``, or
+            ``"new"`` for a partially pooled one.
+        chunk: draws per compiled chunk (memory stays O(chunk × ranges × sweep)).
+        devices: devices to shard each chunk over (default ``jax.devices()``).
+        overrides: scene fields, scalar or list (a list adds a sweep dimension), e.g.
+            ``visibility_km=[2, 5, 10]``. An extinction/visibility override replaces the
+            calibrated α.
+    """
+    if not 0.0 < credibility < 1.0:
+        raise ForecastError(f"credibility must be in (0, 1), got {credibility}")
+    if p is not None and not 0.0 < p < 1.0:
+        raise ForecastError(f"p must be in (0, 1), got {p}")
+    scene = scene or scene_from_posterior(posterior)
+    names, grids = _sweep(scene, overrides)
+    if ranges_m is not None:
+        ranges_m = np.asarray(ranges_m, float)
+        if ranges_m.ndim != 1 or ranges_m.size == 0 or np.any(ranges_m <= 0) or np.any(
+                np.diff(ranges_m) <= 0):
+            raise ForecastError("ranges must be positive and strictly increasing")
+    atmos_override = any(resolve_field(k) in ("atmosphere.extinction_per_km",
+                                              "atmosphere.visibility_km") for k in names)
+    draws = posterior_draws(posterior, group, max_draws=max_draws, seed=seed,
+                            skip=("alpha_per_km",) if atmos_override else ())
+    s_total = next(iter(draws.values())).shape[0]
+    shape = tuple(g.size for g in grids)
+    # sweep grids broadcast against a trailing draw axis
+    sweep_vals = {}
+    for i, (k, g) in enumerate(zip(names, grids, strict=True)):
+        idx = [1] * len(shape) + [1]
+        idx[i] = g.size
+        sweep_vals[k] = jnp.asarray(g.reshape(idx))
+    rng = np.random.default_rng(seed + 1)
+    eps_all = rng.standard_normal(s_total)
+    devices = list(devices) if devices is not None else jax.devices()
+    chunk = max(len(devices), (min(chunk, s_total) // len(devices)) * len(devices))
+    outs = {"model": [], "pred": [], "status": [], "pd": [], "rp": []}
+    for start in range(0, s_total, chunk):
+        stop = min(start + chunk, s_total)
+        pad = chunk - (stop - start)
+        sl = {k: np.pad(v[start:stop], (0, pad), mode="edge") for k, v in draws.items()}
+        vals = {}
+        for k in PARAMS:
+            if k in sl and not (k == "alpha_per_km" and atmos_override):
+                vals[k] = _shard(jnp.asarray(sl[k]).reshape((1,) * len(shape) + (chunk,)),
+                                 devices)
+        s = _with_params(scene, **vals)
+        if sweep_vals:
+            s = _with_params(s, **sweep_vals)
+        full = (*shape, chunk)
+        s = Scene({k: jnp.broadcast_to(v, full) if jnp.ndim(v) else v for k, v in
+                   s.params.items()}, s.config, s.source)
+        sigma = jnp.asarray(sl.get("sigma_obs", np.zeros(chunk)))
+        eps = jnp.asarray(np.pad(eps_all[start:stop], (0, pad)))
+        fn = _kernel((s.config, tuple(sorted(s.params))), len(shape), p,
+                     "sigma_obs" in draws)
+        m, pr, st, pd, rp = fn(s, None if ranges_m is None else jnp.asarray(ranges_m), eps,
+                               sigma)
+        keep = slice(0, stop - start)
+        outs["model"].append(np.asarray(m)[..., keep])
+        outs["pred"].append(np.asarray(pr)[..., keep])
+        outs["status"].append(np.asarray(st)[..., keep])
+        if pd is not None:
+            outs["pd"].append(np.asarray(pd)[..., keep, :])
+        if rp is not None:
+            outs["rp"].append(np.asarray(rp)[..., keep])
+    cat = {k: np.concatenate(v, axis=len(shape)) for k, v in outs.items() if v}
+    sdims = list(names)
+    coords = {k: g for k, g in zip(names, grids, strict=True)}
+    ds = xr.Dataset(coords=coords)
+    ds["model_max_range_m"] = (sdims + ["sample"], cat["model"])
+    ds["max_range_m"] = (sdims + ["sample"], cat["pred"])
+    ds["status"] = (sdims + ["sample"], cat["status"])
+    q = np.asarray(quantiles, float)
+    ds = ds.assign_coords(quantile=q)
+    ds["max_range_quantiles"] = (["quantile"] + sdims,
+                                 np.quantile(cat["pred"], q, axis=len(shape)))
+    ds["model_max_range_quantiles"] = (["quantile"] + sdims,
+                                       np.quantile(cat["model"], q, axis=len(shape)))
+    if "pd" in cat:
+        pdraw = cat["pd"]  # (*sweep, S, R)
+        a = 0.5 * (1.0 - credibility)
+        ds = ds.assign_coords(range_m=ranges_m)
+        mean = pdraw.mean(axis=len(shape))
+        ds["p_detect"] = (sdims + ["range_m"], mean)
+        ds["p_detect_lo"] = (sdims + ["range_m"], np.quantile(pdraw, a, axis=len(shape)))
+        ds["p_detect_hi"] = (sdims + ["range_m"], np.quantile(pdraw, 1 - a, axis=len(shape)))
+        ds["p_detect_var_epistemic"] = (sdims + ["range_m"], pdraw.var(axis=len(shape)))
+        ds["p_detect_var_aleatoric"] = (sdims + ["range_m"],
+                                        (pdraw * (1 - pdraw)).mean(axis=len(shape)))
+        ds["p_detect_var_total"] = (sdims + ["range_m"], mean * (1 - mean))
+    if "rp" in cat:
+        ds["range_at_pd_m"] = (sdims + ["sample"], cat["rp"])
+        ds["range_at_pd_credible_m"] = (sdims, np.quantile(cat["rp"], 1 - credibility,
+                                                           axis=len(shape)))
+    if required_range_m is not None:
+        ds["p_exceeds_required"] = (sdims, (cat["model"] > required_range_m).mean(
+            axis=len(shape)))
+        ds.attrs["required_range_m"] = float(required_range_m)
+    budget = uncertainty_budget(draws, np.log(cat["model"].reshape(-1, s_total)[0]),
+                                exclude=("alpha_per_km",) if atmos_override else ())
+    ds["budget_first_order"] = (["parameter"], np.array(list(budget.values())))
+    ds = ds.assign_coords(parameter=list(budget))
+    ds.attrs.update({"p": -1.0 if p is None else float(p), "credibility": float(credibility),
+                     "scene": scene.config.name, "draws": int(s_total),
+                     "budget_method": "first-order Sobol, given-data binning estimator on "
+                     "posterior draws (see lrfcal.forecast.sobol_first_order)"})
+    return ds
+
+
+def sobol_first_order(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> float:
+    r"""First-order Sobol index :math:`S = Var(E[Y|X])/Var(Y)` from given samples.
+
+    The "given-data" estimator (Plischke, Borgonovo & Smith 2013): sort by x, split into
+    equiprobable bins, and take the variance of the bin means, corrected for the
+    sampling noise of each mean (:math:`\sum_b n_b\,s_b^2/n_b / N`). It needs no special
+    design, so it works on MCMC draws. Validated on the Ishigami function and on a
+    linear model with known indices (tests/test_forecast.py).
+    """
+    x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+    n = x.size
+    vy = y.var()
+    if n < 20 or vy == 0:
+        return 0.0
+    bins = bins or max(2, int(round(math.sqrt(n) / 2)))
+    order = np.argsort(x, kind="stable")
+    parts = np.array_split(y[order], bins)
+    means = np.array([p.mean() for p in parts])
+    sizes = np.array([p.size for p in parts])
+    within = np.array([p.var(ddof=1) if p.size > 1 else 0.0 for p in parts])
+    between = np.sum(sizes * (means - y.mean()) ** 2) / n
+    noise = np.sum(within) / n  # E over bins of Var(mean_b)·n_b/n with Var(mean_b)=s²/n_b
+    return float(np.clip((between - noise) / vy, 0.0, 1.0))
+
+
+def uncertainty_budget(draws: dict[str, np.ndarray], log_r: np.ndarray, exclude=()) -> dict:
+    """Share of Var(log R_max) (model R_max, at the first swept condition) due to each
+    uncertain parameter (first-order Sobol).
+
+    The posterior inputs are correlated (C·ρ·cos φ is a ridge), so first-order indices
+    of correlated inputs need not sum to 1; the identified combination is reported as an
+    input of its own, which is the honest way to read the ridge.
+    """
+    out = {}
+    for k in PARAMS:
+        if k in draws and k not in exclude and np.ptp(draws[k]) > 0:
+            out[k] = sobol_first_order(draws[k], log_r)
+    comb = [draws[k] for k in ("C", "rho", "cos_phi") if k in draws]
+    if len(comb) >= 2:
+        out["log_identified"] = sobol_first_order(np.sum(np.log(comb), axis=0), log_r)
+    return out
+
+
+def demo_forecast(posterior, scene: Scene, out_dir) -> None:
+    """The end of ``make demo``: a forecast at a new visibility, and one figure."""
+    from pathlib import Path
+
+    from lrfcal.plots import plot_forecast_summary
+
+    out_dir = Path(out_dir)
+    ranges = np.linspace(500.0, 6000.0, 56)
+    ds = forecast(posterior, scene, ranges, p=0.9, credibility=0.95, required_range_m=3000.0,
+                  visibility_km=[3.0, 5.0, 10.0, 20.0])
+    print("\n" + "=" * 78)
+    print("Forecast from the reference posterior at new visibilities (Kim model)")
+    print("=" * 78)
+    print(format_forecast(ds))
+    fig = plot_forecast_summary(ds)
+    path = out_dir / "forecast_visibility.png"
+    from lrfcal.plots import save_figure
+
+    save_figure(fig, path)
+    print(f"\nfigure written to {path}")
+
+
+def format_forecast(ds: xr.Dataset) -> str:
+    sweep = [d for d in ds["max_range_quantiles"].dims if d != "quantile"]
+    lines = []
+    q = ds["max_range_quantiles"]
+    head = "  ".join(f"{v:>8.0%}" for v in ds["quantile"].values)
+    label = sweep[0] if sweep else ""
+    lines.append(f"{label:>14}  R_max quantiles [m] {head}   R(P_d≥{ds.attrs['p']:g}) "
+                 f"@{ds.attrs['credibility']:.0%}")
+    it = [dict()] if not sweep else [{sweep[0]: v} for v in ds[sweep[0]].values]
+    for sel in it:
+        qs = q.sel(sel).values if sel else q.values
+        rp = ds["range_at_pd_credible_m"].sel(sel).values if "range_at_pd_credible_m" in ds \
+            else np.nan
+        key = f"{list(sel.values())[0]:g}" if sel else ""
+        lines.append(f"{key:>14}  {'':19} " + "  ".join(f"{v:8.0f}" for v in np.ravel(qs))
+                     + f"   {float(rp):8.0f}")
+    if "p_detect" in ds:
+        lines.append("\nP_d (mean [band]) at selected ranges:")
+        rr = ds.range_m.values
+        pick = rr[np.linspace(0, rr.size - 1, min(6, rr.size)).astype(int)]
+        for sel in it:
+            cells = []
+            for r in pick:
+                s2 = {**sel, "range_m": r}
+                cells.append(f"{r / 1e3:.1f} km {float(ds.p_detect.sel(s2)):.2f} "
+                             f"[{float(ds.p_detect_lo.sel(s2)):.2f},"
+                             f"{float(ds.p_detect_hi.sel(s2)):.2f}]")
+            key = f"{list(sel.values())[0]:g}" if sel else ""
+            lines.append(f"{key:>14}  " + "  ".join(cells))
+    if "budget_first_order" in ds:
+        lines.append("\nUncertainty budget of log R_max (first-order Sobol): " + ", ".join(
+            f"{k} {v:.2f}" for k, v in zip(ds.parameter.values, ds.budget_first_order.values,
+                                           strict=True)))
+    return "\n".join(lines)

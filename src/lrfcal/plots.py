@@ -1,0 +1,137 @@
+"""Figures for analysts (matplotlib). Every function returns a Figure; nothing is shown
+on import, and the Agg backend is used unless the caller picked another."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+if "MPLBACKEND" not in os.environ:
+    matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_fan", "plot_pd_bands", "plot_budget", "plot_signal_vs_range",
+           "plot_forecast_summary", "save_figure"]
+
+
+def _sweep_dim(ds):
+    dims = [d for d in ds["max_range_quantiles"].dims if d != "quantile"]
+    return dims[0] if dims else None
+
+
+def plot_fan(ds, ax=None):
+    """Fan chart of R_max against the swept condition (probabilistic Voxtel Fig. 3)."""
+    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(6, 4))
+    dim = _sweep_dim(ds)
+    if dim is None:
+        ax.hist(ds["max_range_m"].values / 1e3, bins=50, color="C0", alpha=0.7)
+        ax.set_xlabel("R_max [km]")
+        ax.set_ylabel("draws")
+        return fig
+    x = ds[dim].values
+    draws = ds["max_range_m"].transpose(dim, "sample").values / 1e3
+    for lo, hi, alpha in ((0.05, 0.95, 0.25), (0.25, 0.75, 0.45)):
+        ax.fill_between(x, np.quantile(draws, lo, axis=1), np.quantile(draws, hi, axis=1),
+                        color="C0", alpha=alpha, lw=0, label=f"{lo:.0%}–{hi:.0%}")
+    ax.plot(x, np.median(draws, axis=1), color="C0", lw=2, label="median")
+    ax.set_xscale("log")
+    ax.set_xlabel(dim.replace("_", " "))
+    ax.set_ylabel("R_max [km]")
+    ax.set_title("Maximum range, posterior predictive")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_pd_bands(ds, ax=None, index=None):
+    """P_d against range: mean and credible band (one curve per swept condition)."""
+    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(6, 4))
+    r = ds.range_m.values / 1e3
+    dim = [d for d in ds.p_detect.dims if d != "range_m"]
+    sels = [{}] if not dim else [{dim[0]: v} for v in ds[dim[0]].values]
+    for i, sel in enumerate(sels):
+        lab = f"{dim[0]} = {list(sel.values())[0]:g}" if sel else "P_d"
+        ax.fill_between(r, ds.p_detect_lo.sel(sel), ds.p_detect_hi.sel(sel), color=f"C{i}",
+                        alpha=0.2, lw=0)
+        ax.plot(r, ds.p_detect.sel(sel), color=f"C{i}", label=lab)
+    ax.axhline(ds.attrs.get("p", 0.9), color="k", ls=":", lw=1)
+    ax.set_xlabel("range [km]")
+    ax.set_ylabel("P_d")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"Detection probability ({ds.attrs.get('credibility', 0.95):.0%} band)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def plot_budget(ds, ax=None):
+    """Bar chart of the first-order uncertainty budget of log R_max."""
+    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(5, 3.5))
+    names = [str(x) for x in ds.parameter.values]
+    ax.bar(names, ds.budget_first_order.values, color="C2")
+    ax.set_ylabel("first-order Sobol index")
+    ax.set_ylim(0, 1)
+    ax.set_title("What drives the R_max uncertainty")
+    ax.tick_params(axis="x", rotation=30)
+    return fig
+
+
+def plot_signal_vs_range(scene, draws: dict, ranges_m, ax=None, n_draws: int = 200):
+    """Received signal against range with the threshold, as a band over posterior draws
+    (probabilistic Voxtel Fig. 4 / Kruapech Fig. 5)."""
+    import jax.numpy as jnp
+
+    from lrfcal.effects.receiver import threshold
+    from lrfcal.link import received_signal
+    from lrfcal.scene import with_params
+
+    fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(6, 4))
+    n = next(iter(draws.values())).shape[0]
+    idx = np.linspace(0, n - 1, min(n_draws, n)).astype(int)
+    vals = {k: jnp.asarray(v[idx])[:, None] for k, v in draws.items() if k != "sigma_obs"}
+    s = with_params(scene, **vals)
+    sig = np.asarray(received_signal(s, jnp.asarray(ranges_m)))
+    r = np.asarray(ranges_m) / 1e3
+    ax.fill_between(r, np.quantile(sig, 0.05, 0), np.quantile(sig, 0.95, 0), alpha=0.3,
+                    color="C0", lw=0, label="90 % band")
+    ax.plot(r, np.median(sig, 0), color="C0", label="median")
+    ax.axhline(float(threshold(scene)), color="C3", ls="--", label="threshold")
+    ax.set_yscale("log")
+    ax.set_xlabel("range [km]")
+    unit = "J" if scene.config.signal == "energy" else "W"
+    ax.set_ylabel(f"received signal [{unit}]")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def plot_forecast_summary(ds):
+    """Fan chart, P_d bands and budget on one figure."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    plot_fan(ds, axes[0])
+    if "p_detect" in ds:
+        plot_pd_bands(ds, axes[1])
+    plot_budget(ds, axes[2])
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig, path, dpi: int = 110) -> Path:
+    """Save a figure whole or not at all (temporary file, then rename), and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return path
