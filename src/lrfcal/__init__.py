@@ -4,13 +4,13 @@ The physics (Kruapech & Widjaja 2010, Williams & Huntington 2018) is a different
 JAX forward model in log space; see PHYSICS.md in the project for the equations.
 """
 
+from lrfcal.data import ObservationError, Observations, load_observations
 from lrfcal.detection import (
     detection_probability,
     false_alarm_rate,
     range_at_probability,
     signal_ratio_at_probability,
 )
-from lrfcal.data import ObservationError, Observations, load_observations
 from lrfcal.effects.receiver import background_flux_W, photon_energy, threshold
 from lrfcal.forecast import ForecastError, forecast
 from lrfcal.inference.calibrate import calibrate, read_posterior, write_posterior
@@ -33,8 +33,16 @@ from lrfcal.special import lambertw, log1mexp
 __version__ = "0.1.0"
 
 __all__ = [
-    "ForecastError", "forecast", "ObservationError", "Observations", "PriorError", "calibrate", "load_observations",
-    "load_priors", "read_posterior", "write_posterior",
+    "ForecastError",
+    "forecast",
+    "ObservationError",
+    "Observations",
+    "PriorError",
+    "calibrate",
+    "load_observations",
+    "load_priors",
+    "read_posterior",
+    "write_posterior",
     "ClosedForm",
     "MaxRange",
     "Scene",

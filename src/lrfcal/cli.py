@@ -44,6 +44,7 @@ def _positive(name):
         if not v >= 0:
             raise argparse.ArgumentTypeError(f"{name}: must be >= 0, got {text}")
         return v
+
     return conv
 
 
@@ -63,7 +64,6 @@ def _scene_with_atmosphere(args):
 # ------------------------------------------------------------------------------ range
 def cmd_range(args) -> int:
     _setup_jax()
-    import lrfcal
 
     scene = _scene_with_atmosphere(args)
     print(range_report(scene, args.pd))
@@ -82,10 +82,15 @@ def range_report(scene, pd: float | None = None) -> str:
     lines = [f"scene {scene.name}: effects {', '.join(scene.effects)}"]
     lines.append(f"  R_max            {rm:10.1f} m   ({Status(st).message})")
     if np.isfinite(rx):
-        where = "overfilled (beam larger than target)" if rm > rx else \
-            "underfilled (target larger than beam)"
-        lines.append(f"  regime           {where}; crossover √B = {rx:.1f} m, "
-                     f"V(7) R_OF = {float(lrfcal.overfill_range(scene)):.1f} m")
+        where = (
+            "overfilled (beam larger than target)"
+            if rm > rx
+            else "underfilled (target larger than beam)"
+        )
+        lines.append(
+            f"  regime           {where}; crossover √B = {rx:.1f} m, "
+            f"V(7) R_OF = {float(lrfcal.overfill_range(scene)):.1f} m"
+        )
     else:
         lines.append("  regime           extended target: always underfilled")
     for regime in ("underfilled", "overfilled"):
@@ -100,8 +105,10 @@ def range_report(scene, pd: float | None = None) -> str:
             lines.append("  R at P_d         (needs receiver.threshold_factor)")
         else:
             rp = lrfcal.range_at_probability(scene, pd)
-            lines.append(f"  R at P_d = {pd:<5g} {float(rp.range_m):10.1f} m   "
-                         f"({Status(int(rp.status)).message})")
+            lines.append(
+                f"  R at P_d = {pd:<5g} {float(rp.range_m):10.1f} m   "
+                f"({Status(int(rp.status)).message})"
+            )
     return "\n".join(lines)
 
 
@@ -131,14 +138,27 @@ def cmd_calibrate(args) -> int:
     scene = lrfcal.load_scene(args.scene)
     obs = load_observations(args.data)
     priors = load_priors(args.priors) if args.priors else scene_priors(scene)
-    print(f"calibrating {scene.name} on {obs.path}: {obs.counts()}; sampler {args.sampler}, "
-          f"likelihood {args.likelihood}", file=sys.stderr)
+    print(
+        f"calibrating {scene.name} on {obs.path}: {obs.counts()}; sampler {args.sampler}, "
+        f"likelihood {args.likelihood}",
+        file=sys.stderr,
+    )
     kw = {}
     if args.sampler == "nuts":
         kw["chains"] = args.chains
-    dt = calibrate(scene, obs, priors, sampler=args.sampler, likelihood=args.likelihood,
-                   robust=args.robust, draws=args.draws, warmup=args.warmup, seed=args.seed,
-                   progress=not args.no_progress, **kw)
+    dt = calibrate(
+        scene,
+        obs,
+        priors,
+        sampler=args.sampler,
+        likelihood=args.likelihood,
+        robust=args.robust,
+        draws=args.draws,
+        warmup=args.warmup,
+        seed=args.seed,
+        progress=not args.no_progress,
+        **kw,
+    )
     write_posterior(dt, args.out)
     print(format_report(dt))
     print(f"\nwrote {args.out}")
@@ -156,8 +176,8 @@ def cmd_simulate(args) -> int:
     import lrfcal
     from lrfcal.simulate import parse_conditions, simulate, write_csv_atomic, write_truth
 
-    if args.n < 1:
-        raise UserError(f"--n: must be >= 1, got {args.n}")
+    if args.n < 0 or (args.n == 0 and not (args.trials or args.censored)):
+        raise UserError(f"--n: must be >= 1 (or 0 with --trials/--censored), got {args.n}")
     scene = lrfcal.load_scene(args.scene)
     truth = {}
     for item in args.set or []:
@@ -173,12 +193,24 @@ def cmd_simulate(args) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     trials = [float(x) for x in args.trials.split(",")] if args.trials else None
-    rows, tr = simulate(scene, args.n, seed=args.seed, sigma_obs=args.sigma_obs,
-                        conditions=conds, censored=args.censored, trials=trials,
-                        shots=args.shots, truth=truth)
+    rows, tr = simulate(
+        scene,
+        args.n,
+        seed=args.seed,
+        sigma_obs=args.sigma_obs,
+        conditions=conds,
+        censored=args.censored,
+        trials=trials,
+        shots=args.shots,
+        truth=truth,
+    )
     out = Path(args.out)
-    write_csv_atomic(rows, out, f"Simulated by lrfcal simulate {args.scene} --n {args.n} "
-                     f"--seed {args.seed}; truth in {out.name}.truth.json")
+    write_csv_atomic(
+        rows,
+        out,
+        f"Simulated by lrfcal simulate {args.scene} --n {args.n} "
+        f"--seed {args.seed}; truth in {out.name}.truth.json",
+    )
     write_truth(tr, out.with_name(out.name + ".truth.json"))
     print(f"wrote {len(rows)} rows to {out} and the truth to {out.name}.truth.json")
     return 0
@@ -203,8 +235,10 @@ def cmd_demo(args) -> int:
     printed_c = [0.0025, 0.01, 0.06, 0.26, 0.87]
     print(f"{'R (km)':>8} {'P_det (W)':>12} {'K printed':>11} {'C':>9} {'K printed':>10}")
     for i in range(5):
-        print(f"{rng[i] / 1e3:8.1f} {p_det[i]:12.4e} {printed_p[i]:11.3e} {c[i]:9.4f} "
-              f"{printed_c[i]:10.4g}")
+        print(
+            f"{rng[i] / 1e3:8.1f} {p_det[i]:12.4e} {printed_p[i]:11.3e} {c[i]:9.4f} "
+            f"{printed_c[i]:10.4g}"
+        )
     print("(K prints C = 0.87 at 4 km; 30 nW / 3.469e-8 W = 0.865: a rounding erratum.)\n")
 
     for path in sorted(_repo_file("models").glob("*.toml")):
@@ -231,8 +265,9 @@ def cmd_demo(args) -> int:
 
     obs = load_observations(_repo_file("data/ref_a_kruapech_visibility.csv"))
     pri = load_priors(_repo_file("models/kruapech2010_priors.toml"))
-    dt = calibrate(k, obs, pri, chains=4, draws=1000, warmup=500, seed=0,
-                   progress=not args.no_progress)
+    dt = calibrate(
+        k, obs, pri, chains=4, draws=1000, warmup=500, seed=0, progress=not args.no_progress
+    )
     out = Path(args.out)
     write_posterior(dt, out / "ref_a_posterior.nc")
     print(format_report(dt))
@@ -318,8 +353,14 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (UserError, SceneError, ObservationError, PriorError, CalibrationError,
-            FileNotFoundError) as e:
+    except (
+        UserError,
+        SceneError,
+        ObservationError,
+        PriorError,
+        CalibrationError,
+        FileNotFoundError,
+    ) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USER
 

@@ -36,8 +36,13 @@ from lrfcal.rmax import max_range
 from lrfcal.scene import Scene, SceneError, parse_scene, resolve_field, validate_override
 from lrfcal.scene import with_params as _with_params
 
-__all__ = ["forecast", "posterior_draws", "sobol_first_order", "uncertainty_budget",
-           "ForecastError"]
+__all__ = [
+    "forecast",
+    "posterior_draws",
+    "sobol_first_order",
+    "uncertainty_budget",
+    "ForecastError",
+]
 
 PARAMS = ("C", "rho", "alpha_per_km", "cos_phi")
 
@@ -50,12 +55,17 @@ def scene_from_posterior(posterior) -> Scene:
     import tomllib
 
     text = posterior.attrs["scene_toml"]
-    return parse_scene(tomllib.loads(text), posterior.attrs.get("scene_path", "<posterior>"),
-                       text)
+    return parse_scene(tomllib.loads(text), posterior.attrs.get("scene_path", "<posterior>"), text)
 
 
-def posterior_draws(posterior, group: dict[str, str] | None = None, *, max_draws: int | None
-                    = None, seed: int = 0, skip=()) -> dict[str, np.ndarray]:
+def posterior_draws(
+    posterior,
+    group: dict[str, str] | None = None,
+    *,
+    max_draws: int | None = None,
+    seed: int = 0,
+    skip=(),
+) -> dict[str, np.ndarray]:
     """Flat draws {name: (S,)} of C, rho, alpha_per_km, cos_phi, sigma_obs.
 
     A per-group parameter needs its group chosen (``group={"condition": "haze"}``); a
@@ -79,28 +89,28 @@ def posterior_draws(posterior, group: dict[str, str] | None = None, *, max_draws
         dim = dims[0]
         labels = [str(x) for x in da.coords[dim].values]
         if dim not in group:
-            raise ForecastError(f"{name} is per {dim} ({', '.join(labels)}): choose one with "
-                                f"group {dim}=<label>" + (" or new" if priors.get(name, {})
-                                                          .get("pool") else ""))
+            raise ForecastError(
+                f"{name} is per {dim} ({', '.join(labels)}): choose one with "
+                f"group {dim}=<label>" + (" or new" if priors.get(name, {}).get("pool") else "")
+            )
         lab = group[dim]
         if lab == "new":
             if priors.get(name, {}).get("pool") != "partial":
-                raise ForecastError(f"{name}: a new {dim} needs partial pooling "
-                                    "(pool = \"partial\")")
+                raise ForecastError(f'{name}: a new {dim} needs partial pooling (pool = "partial")')
             centre = post[f"{name}_pop"].values.reshape(n)
             tau = post[f"{name}_tau"].values.reshape(n)
             from lrfcal.inference.model import _link
             from lrfcal.inference.priors import parse_priors
 
-            pr = parse_priors({name: {"dist": priors[name]["family"], **priors[name]["args"]}}
-                              )[name]
+            pr = parse_priors({name: {"dist": priors[name]["family"], **priors[name]["args"]}})[
+                name
+            ]
             fwd, inv = _link(pr)
             z = rng.standard_normal(n)
             out[name] = np.asarray(inv(fwd(jnp.asarray(centre)) + tau * z))
         else:
             if lab not in labels:
-                raise ForecastError(f"{name}: unknown {dim} {lab!r} (known: "
-                                    f"{', '.join(labels)})")
+                raise ForecastError(f"{name}: unknown {dim} {lab!r} (known: {', '.join(labels)})")
             out[name] = da.sel({dim: da.coords[dim].values[labels.index(lab)]}).values.reshape(n)
     if max_draws is not None and n > max_draws:
         idx = rng.choice(n, max_draws, replace=False)
@@ -139,9 +149,18 @@ def _kernel(config_key, n_sweep_dims: int, p: float, has_sigma: bool):
         if scene.config.refraction:
             model_r = model_r * reported_range_factor(scene)
         pred = model_r * jnp.exp(sigma * eps) if has_sigma else model_r
-        pd = detection_probability(
-            Scene({k: (v[..., None] if jnp.ndim(v) else v) for k, v in scene.params.items()},
-                  scene.config, scene.source), ranges) if ranges is not None else None
+        pd = (
+            detection_probability(
+                Scene(
+                    {k: (v[..., None] if jnp.ndim(v) else v) for k, v in scene.params.items()},
+                    scene.config,
+                    scene.source,
+                ),
+                ranges,
+            )
+            if ranges is not None
+            else None
+        )
         rp = range_at_probability(scene, p).range_m if p is not None else None
         return model_r, pred, r.status, pd, rp
 
@@ -156,11 +175,22 @@ def _shard(x, devices):
     return jax.device_put(x, NamedSharding(mesh, spec))
 
 
-def forecast(posterior, scene: Scene | None = None, ranges_m=None, *, p: float | None = 0.9,
-             credibility: float = 0.95, required_range_m: float | None = None,
-             group: dict[str, str] | None = None, quantiles=(0.05, 0.5, 0.95),
-             max_draws: int | None = 4000, chunk: int = 1000, seed: int = 0,
-             devices=None, **overrides) -> xr.Dataset:
+def forecast(
+    posterior,
+    scene: Scene | None = None,
+    ranges_m=None,
+    *,
+    p: float | None = 0.9,
+    credibility: float = 0.95,
+    required_range_m: float | None = None,
+    group: dict[str, str] | None = None,
+    quantiles=(0.05, 0.5, 0.95),
+    max_draws: int | None = 4000,
+    chunk: int = 1000,
+    seed: int = 0,
+    devices=None,
+    **overrides,
+) -> xr.Dataset:
     """Probabilistic forecast for ``scene`` (default: the calibrated one).
 
     Args:
@@ -185,13 +215,24 @@ def forecast(posterior, scene: Scene | None = None, ranges_m=None, *, p: float |
     names, grids = _sweep(scene, overrides)
     if ranges_m is not None:
         ranges_m = np.asarray(ranges_m, float)
-        if ranges_m.ndim != 1 or ranges_m.size == 0 or np.any(ranges_m <= 0) or np.any(
-                np.diff(ranges_m) <= 0):
+        if (
+            ranges_m.ndim != 1
+            or ranges_m.size == 0
+            or np.any(ranges_m <= 0)
+            or np.any(np.diff(ranges_m) <= 0)
+        ):
             raise ForecastError("ranges must be positive and strictly increasing")
-    atmos_override = any(resolve_field(k) in ("atmosphere.extinction_per_km",
-                                              "atmosphere.visibility_km") for k in names)
-    draws = posterior_draws(posterior, group, max_draws=max_draws, seed=seed,
-                            skip=("alpha_per_km",) if atmos_override else ())
+    atmos_override = any(
+        resolve_field(k) in ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
+        for k in names
+    )
+    draws = posterior_draws(
+        posterior,
+        group,
+        max_draws=max_draws,
+        seed=seed,
+        skip=("alpha_per_km",) if atmos_override else (),
+    )
     s_total = next(iter(draws.values())).shape[0]
     shape = tuple(g.size for g in grids)
     # sweep grids broadcast against a trailing draw axis
@@ -212,20 +253,20 @@ def forecast(posterior, scene: Scene | None = None, ranges_m=None, *, p: float |
         vals = {}
         for k in PARAMS:
             if k in sl and not (k == "alpha_per_km" and atmos_override):
-                vals[k] = _shard(jnp.asarray(sl[k]).reshape((1,) * len(shape) + (chunk,)),
-                                 devices)
+                vals[k] = _shard(jnp.asarray(sl[k]).reshape((1,) * len(shape) + (chunk,)), devices)
         s = _with_params(scene, **vals)
         if sweep_vals:
             s = _with_params(s, **sweep_vals)
         full = (*shape, chunk)
-        s = Scene({k: jnp.broadcast_to(v, full) if jnp.ndim(v) else v for k, v in
-                   s.params.items()}, s.config, s.source)
+        s = Scene(
+            {k: jnp.broadcast_to(v, full) if jnp.ndim(v) else v for k, v in s.params.items()},
+            s.config,
+            s.source,
+        )
         sigma = jnp.asarray(sl.get("sigma_obs", np.zeros(chunk)))
         eps = jnp.asarray(np.pad(eps_all[start:stop], (0, pad)))
-        fn = _kernel((s.config, tuple(sorted(s.params))), len(shape), p,
-                     "sigma_obs" in draws)
-        m, pr, st, pd, rp = fn(s, None if ranges_m is None else jnp.asarray(ranges_m), eps,
-                               sigma)
+        fn = _kernel((s.config, tuple(sorted(s.params))), len(shape), p, "sigma_obs" in draws)
+        m, pr, st, pd, rp = fn(s, None if ranges_m is None else jnp.asarray(ranges_m), eps, sigma)
         keep = slice(0, stop - start)
         outs["model"].append(np.asarray(m)[..., keep])
         outs["pred"].append(np.asarray(pr)[..., keep])
@@ -243,10 +284,11 @@ def forecast(posterior, scene: Scene | None = None, ranges_m=None, *, p: float |
     ds["status"] = (sdims + ["sample"], cat["status"])
     q = np.asarray(quantiles, float)
     ds = ds.assign_coords(quantile=q)
-    ds["max_range_quantiles"] = (["quantile"] + sdims,
-                                 np.quantile(cat["pred"], q, axis=len(shape)))
-    ds["model_max_range_quantiles"] = (["quantile"] + sdims,
-                                       np.quantile(cat["model"], q, axis=len(shape)))
+    ds["max_range_quantiles"] = (["quantile"] + sdims, np.quantile(cat["pred"], q, axis=len(shape)))
+    ds["model_max_range_quantiles"] = (
+        ["quantile"] + sdims,
+        np.quantile(cat["model"], q, axis=len(shape)),
+    )
     if "pd" in cat:
         pdraw = cat["pd"]  # (*sweep, S, R)
         a = 0.5 * (1.0 - credibility)
@@ -256,25 +298,37 @@ def forecast(posterior, scene: Scene | None = None, ranges_m=None, *, p: float |
         ds["p_detect_lo"] = (sdims + ["range_m"], np.quantile(pdraw, a, axis=len(shape)))
         ds["p_detect_hi"] = (sdims + ["range_m"], np.quantile(pdraw, 1 - a, axis=len(shape)))
         ds["p_detect_var_epistemic"] = (sdims + ["range_m"], pdraw.var(axis=len(shape)))
-        ds["p_detect_var_aleatoric"] = (sdims + ["range_m"],
-                                        (pdraw * (1 - pdraw)).mean(axis=len(shape)))
+        ds["p_detect_var_aleatoric"] = (
+            sdims + ["range_m"],
+            (pdraw * (1 - pdraw)).mean(axis=len(shape)),
+        )
         ds["p_detect_var_total"] = (sdims + ["range_m"], mean * (1 - mean))
     if "rp" in cat:
         ds["range_at_pd_m"] = (sdims + ["sample"], cat["rp"])
-        ds["range_at_pd_credible_m"] = (sdims, np.quantile(cat["rp"], 1 - credibility,
-                                                           axis=len(shape)))
+        ds["range_at_pd_credible_m"] = (
+            sdims,
+            np.quantile(cat["rp"], 1 - credibility, axis=len(shape)),
+        )
     if required_range_m is not None:
-        ds["p_exceeds_required"] = (sdims, (cat["model"] > required_range_m).mean(
-            axis=len(shape)))
+        ds["p_exceeds_required"] = (sdims, (cat["model"] > required_range_m).mean(axis=len(shape)))
         ds.attrs["required_range_m"] = float(required_range_m)
-    budget = uncertainty_budget(draws, np.log(cat["model"].reshape(-1, s_total)[0]),
-                                exclude=("alpha_per_km",) if atmos_override else ())
+    budget = uncertainty_budget(
+        draws,
+        np.log(cat["model"].reshape(-1, s_total)[0]),
+        exclude=("alpha_per_km",) if atmos_override else (),
+    )
     ds["budget_first_order"] = (["parameter"], np.array(list(budget.values())))
     ds = ds.assign_coords(parameter=list(budget))
-    ds.attrs.update({"p": -1.0 if p is None else float(p), "credibility": float(credibility),
-                     "scene": scene.config.name, "draws": int(s_total),
-                     "budget_method": "first-order Sobol, given-data binning estimator on "
-                     "posterior draws (see lrfcal.forecast.sobol_first_order)"})
+    ds.attrs.update(
+        {
+            "p": -1.0 if p is None else float(p),
+            "credibility": float(credibility),
+            "scene": scene.config.name,
+            "draws": int(s_total),
+            "budget_method": "first-order Sobol, given-data binning estimator on "
+            "posterior draws (see lrfcal.forecast.sobol_first_order)",
+        }
+    )
     return ds
 
 
@@ -329,8 +383,15 @@ def demo_forecast(posterior, scene: Scene, out_dir) -> None:
 
     out_dir = Path(out_dir)
     ranges = np.linspace(500.0, 6000.0, 56)
-    ds = forecast(posterior, scene, ranges, p=0.9, credibility=0.95, required_range_m=3000.0,
-                  visibility_km=[3.0, 5.0, 10.0, 20.0])
+    ds = forecast(
+        posterior,
+        scene,
+        ranges,
+        p=0.9,
+        credibility=0.95,
+        required_range_m=3000.0,
+        visibility_km=[3.0, 5.0, 10.0, 20.0],
+    )
     print("\n" + "=" * 78)
     print("Forecast from the reference posterior at new visibilities (Kim model)")
     print("=" * 78)
@@ -349,16 +410,24 @@ def format_forecast(ds: xr.Dataset) -> str:
     q = ds["max_range_quantiles"]
     head = "  ".join(f"{v:>8.0%}" for v in ds["quantile"].values)
     label = sweep[0] if sweep else ""
-    lines.append(f"{label:>14}  R_max quantiles [m] {head}   R(P_d≥{ds.attrs['p']:g}) "
-                 f"@{ds.attrs['credibility']:.0%}")
+    lines.append(
+        f"{label:>14}  R_max quantiles [m] {head}   R(P_d≥{ds.attrs['p']:g}) "
+        f"@{ds.attrs['credibility']:.0%}"
+    )
     it = [dict()] if not sweep else [{sweep[0]: v} for v in ds[sweep[0]].values]
     for sel in it:
         qs = q.sel(sel).values if sel else q.values
-        rp = ds["range_at_pd_credible_m"].sel(sel).values if "range_at_pd_credible_m" in ds \
+        rp = (
+            ds["range_at_pd_credible_m"].sel(sel).values
+            if "range_at_pd_credible_m" in ds
             else np.nan
+        )
         key = f"{list(sel.values())[0]:g}" if sel else ""
-        lines.append(f"{key:>14}  {'':19} " + "  ".join(f"{v:8.0f}" for v in np.ravel(qs))
-                     + f"   {float(rp):8.0f}")
+        lines.append(
+            f"{key:>14}  {'':19} "
+            + "  ".join(f"{v:8.0f}" for v in np.ravel(qs))
+            + f"   {float(rp):8.0f}"
+        )
     if "p_detect" in ds:
         lines.append("\nP_d (mean [band]) at selected ranges:")
         rr = ds.range_m.values
@@ -367,13 +436,19 @@ def format_forecast(ds: xr.Dataset) -> str:
             cells = []
             for r in pick:
                 s2 = {**sel, "range_m": r}
-                cells.append(f"{r / 1e3:.1f} km {float(ds.p_detect.sel(s2)):.2f} "
-                             f"[{float(ds.p_detect_lo.sel(s2)):.2f},"
-                             f"{float(ds.p_detect_hi.sel(s2)):.2f}]")
+                cells.append(
+                    f"{r / 1e3:.1f} km {float(ds.p_detect.sel(s2)):.2f} "
+                    f"[{float(ds.p_detect_lo.sel(s2)):.2f},"
+                    f"{float(ds.p_detect_hi.sel(s2)):.2f}]"
+                )
             key = f"{list(sel.values())[0]:g}" if sel else ""
             lines.append(f"{key:>14}  " + "  ".join(cells))
     if "budget_first_order" in ds:
-        lines.append("\nUncertainty budget of log R_max (first-order Sobol): " + ", ".join(
-            f"{k} {v:.2f}" for k, v in zip(ds.parameter.values, ds.budget_first_order.values,
-                                           strict=True)))
+        lines.append(
+            "\nUncertainty budget of log R_max (first-order Sobol): "
+            + ", ".join(
+                f"{k} {v:.2f}"
+                for k, v in zip(ds.parameter.values, ds.budget_first_order.values, strict=True)
+            )
+        )
     return "\n".join(lines)

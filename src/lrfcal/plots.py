@@ -14,8 +14,14 @@ if "MPLBACKEND" not in os.environ:
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_fan", "plot_pd_bands", "plot_budget", "plot_signal_vs_range",
-           "plot_forecast_summary", "save_figure"]
+__all__ = [
+    "plot_fan",
+    "plot_pd_bands",
+    "plot_budget",
+    "plot_signal_vs_range",
+    "plot_forecast_summary",
+    "save_figure",
+]
 
 
 def _sweep_dim(ds):
@@ -35,8 +41,15 @@ def plot_fan(ds, ax=None):
     x = ds[dim].values
     draws = ds["max_range_m"].transpose(dim, "sample").values / 1e3
     for lo, hi, alpha in ((0.05, 0.95, 0.25), (0.25, 0.75, 0.45)):
-        ax.fill_between(x, np.quantile(draws, lo, axis=1), np.quantile(draws, hi, axis=1),
-                        color="C0", alpha=alpha, lw=0, label=f"{lo:.0%}–{hi:.0%}")
+        ax.fill_between(
+            x,
+            np.quantile(draws, lo, axis=1),
+            np.quantile(draws, hi, axis=1),
+            color="C0",
+            alpha=alpha,
+            lw=0,
+            label=f"{lo:.0%}–{hi:.0%}",
+        )
     ax.plot(x, np.median(draws, axis=1), color="C0", lw=2, label="median")
     ax.set_xscale("log")
     ax.set_xlabel(dim.replace("_", " "))
@@ -55,8 +68,9 @@ def plot_pd_bands(ds, ax=None, index=None):
     sels = [{}] if not dim else [{dim[0]: v} for v in ds[dim[0]].values]
     for i, sel in enumerate(sels):
         lab = f"{dim[0]} = {list(sel.values())[0]:g}" if sel else "P_d"
-        ax.fill_between(r, ds.p_detect_lo.sel(sel), ds.p_detect_hi.sel(sel), color=f"C{i}",
-                        alpha=0.2, lw=0)
+        ax.fill_between(
+            r, ds.p_detect_lo.sel(sel), ds.p_detect_hi.sel(sel), color=f"C{i}", alpha=0.2, lw=0
+        )
         ax.plot(r, ds.p_detect.sel(sel), color=f"C{i}", label=lab)
     ax.axhline(ds.attrs.get("p", 0.9), color="k", ls=":", lw=1)
     ax.set_xlabel("range [km]")
@@ -96,8 +110,15 @@ def plot_signal_vs_range(scene, draws: dict, ranges_m, ax=None, n_draws: int = 2
     s = with_params(scene, **vals)
     sig = np.asarray(received_signal(s, jnp.asarray(ranges_m)))
     r = np.asarray(ranges_m) / 1e3
-    ax.fill_between(r, np.quantile(sig, 0.05, 0), np.quantile(sig, 0.95, 0), alpha=0.3,
-                    color="C0", lw=0, label="90 % band")
+    ax.fill_between(
+        r,
+        np.quantile(sig, 0.05, 0),
+        np.quantile(sig, 0.95, 0),
+        alpha=0.3,
+        color="C0",
+        lw=0,
+        label="90 % band",
+    )
     ax.plot(r, np.median(sig, 0), color="C0", label="median")
     ax.axhline(float(threshold(scene)), color="C3", ls="--", label="threshold")
     ax.set_yscale("log")

@@ -80,11 +80,24 @@ def inscribed_radius(scene):
     return scene.params["radius_m"]
 
 
+def _log1mexp_of_log(log_x):
+    """log(1 - e^{-x}) from log x, for any log x: the series log x - x/2 below x = 2e-9
+    (where x itself may underflow), else log1mexp(x) with x capped at e^50, beyond which
+    1 - e^{-x} is 1 to round-off (the cap keeps e^{log x} from overflowing into a nan
+    gradient at close range)."""
+    small = log_x < -20.0
+    lx_small = jnp.where(small, log_x, -20.0)
+    lx_big = jnp.minimum(jnp.where(small, 0.0, log_x), 50.0)
+    return jnp.where(small, lx_small - 0.5 * jnp.exp(lx_small), log1mexp(jnp.exp(lx_big)))
+
+
 def _ellipse_switch(n: int) -> float:
     """a/w above which the Gauss-Hermite rule replaces the periodic one (n = ellipse_nodes).
 
-    The periodic rule with 2n midpoints is exact to round-off up to a/w ≈ 0.22·2n + 0.3;
-    the Gauss-Hermite rule is exact to ~exp(-2(a/w)²), i.e. round-off from a/w ≈ 4."""
+    Measured against mpmath: the periodic rule with 2n midpoints is at round-off up to
+    a/w ≈ 0.44n + 0.3; the Gauss-Hermite rule has error ~exp(-2(a/w)²), round-off from
+    a/w ≈ 4.5. Worst relative error over all a, b, w: 1e-6 (n = 4), 5e-13 (n = 8),
+    round-off (n ≥ 10)."""
     return min(4.5, max(1.5, 0.44 * n + 0.3))
 
 
@@ -120,7 +133,7 @@ def _log_ellipse_quadrature(a, b, log_w2, n: int):
       kink of the integrand at |x| = a lies ≥ √2·κ standard deviations out.
 
     Both rules are evaluated (branch-free) and selected with a double ``where``.
-    κ = :func:`_ellipse_switch` (4.5 for n ≥ 10); with n = 16 the relative error is at
+    κ = :func:`_ellipse_switch` (4.5 for n ≥ 10); with n ≥ 10 the relative error is at
     round-off for every a, b, w (tests/test_link.py checks it against mpmath).
     """
     dtype = log_w2.dtype
@@ -182,10 +195,10 @@ def log_fraction_on_target(scene, log_r):
         return log_erf(ua) + log_erf(ub)
     ax = _ellipse_axes(scene)
     if ax is None:  # untilted circle, K(18)
-        return log1mexp(jnp.exp(math.log(2.0) + 2.0 * jnp.log(p["radius_m"]) - log_w2))
+        return _log1mexp_of_log(math.log(2.0) + 2.0 * jnp.log(p["radius_m"]) - log_w2)
     a, b = ax
     if cfg.ellipse_method == "equal_area":
-        return log1mexp(jnp.exp(math.log(2.0) + jnp.log(a) + jnp.log(b) - log_w2))
+        return _log1mexp_of_log(math.log(2.0) + jnp.log(a) + jnp.log(b) - log_w2)
     log_w2 = jnp.broadcast_to(
         log_w2, jnp.broadcast_shapes(jnp.shape(log_w2), jnp.shape(a), jnp.shape(b))
     )

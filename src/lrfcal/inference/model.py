@@ -319,7 +319,7 @@ def model(problem: Problem, ridge: bool = True):
         if problem.likelihood == "range":
             u, _ = log_model_range(problem, values, pt)
             d = dist.StudentT(STUDENT_NU, u, sigma) if problem.robust else dist.Normal(u, sigma)
-            with numpyro.plate("point", pt.size):
+            with numpyro.plate("point_obs", pt.size):
                 numpyro.sample("log_max_range", d, obs=y)
         else:
             sub = with_params(
@@ -336,7 +336,7 @@ def model(problem: Problem, ridge: bool = True):
             base = (
                 dist.StudentT(STUDENT_NU, 0.0, scale) if problem.robust else dist.Normal(0.0, scale)
             )
-            with numpyro.plate("point", pt.size):
+            with numpyro.plate("point_obs", pt.size):
                 numpyro.factor("log_max_range", base.log_prob(r) + jnp.log(jnp.abs(slope)))
     ce = obs.rows(KIND_CENSORED)
     if ce.size:
@@ -344,7 +344,7 @@ def model(problem: Problem, ridge: bool = True):
         a = (jnp.log(jnp.asarray(obs.range_lo_m[ce])) - u) / sigma
         b = (jnp.log(jnp.asarray(obs.range_hi_m[ce])) - u) / sigma
         la, lb = log_norm_cdf(a), log_norm_cdf(b)
-        with numpyro.plate("censored", ce.size):
+        with numpyro.plate("censored_obs", ce.size):
             numpyro.factor("censored", lb + log1mexp(lb - la))
     tr = obs.rows(KIND_TRIAL)
     if tr.size:
@@ -356,7 +356,7 @@ def model(problem: Problem, ridge: bool = True):
         if sub.config.refraction:
             rng = rng / reported_range_factor(sub)
         pd = jnp.clip(detection_probability(sub, rng), 1e-12, 1.0 - 1e-12)
-        with numpyro.plate("trial", tr.size):
+        with numpyro.plate("trial_obs", tr.size):
             numpyro.sample(
                 "detections",
                 dist.Binomial(jnp.asarray(obs.shots[tr]), probs=pd),
