@@ -145,7 +145,7 @@ def kind_spec(kind: str, beam: str = "gaussian", scale: float = 1.0, **kw) -> Sp
 def crossover_m(spec: Spec) -> float:
     """√B, B = f·A_proj/(πθ²) with f = 2 (Gaussian: twice the flat-top far field) or
     1 (flat-top, V(7)); PHYSICS.md §2. math only, for choosing test regimes."""
-    a, b, kind = _half_axes(spec, float)
+    a, b, kind = half_axes(spec, float)
     area = 4.0 * a * b if kind == "rectangle" else math.pi * a * b
     factor = 2.0 if spec.beam == "gaussian" else 1.0
     return math.sqrt(factor * area / (math.pi * (spec.theta_mrad * 1e-3) ** 2))
@@ -154,7 +154,7 @@ def crossover_m(spec: Spec) -> float:
 # ======================================================================================
 # The independent mpmath model (PHYSICS.md §1-§2), evaluated at DPS digits.
 # ======================================================================================
-def _half_axes(spec: Spec, num=mp.mpf):
+def half_axes(spec: Spec, num=mp.mpf):
     """(a, b, kind) of the target's projection; kind is 'disc', 'ellipse' or 'rectangle'."""
     cos = num(spec.cos_phi)
     if spec.shape == "circle":
@@ -202,7 +202,7 @@ def mp_fraction(spec: Spec, r):
         w2 += (mp.mpf(spec.waist_mm) / 1000) ** 2
     if spec.jitter_mrad is not None:
         w2 += 4 * (mp.mpf(spec.jitter_mrad) / 1000 * r) ** 2
-    a, b, kind = _half_axes(spec)
+    a, b, kind = half_axes(spec)
     if spec.beam == "flat_top":
         area = 4 * a * b if kind == "rectangle" else mp.pi * a * b
         f = area / (mp.pi * w2)

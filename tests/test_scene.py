@@ -27,7 +27,7 @@ from lrfcal.scene import (
     with_params,
 )
 
-BUNDLED = sorted(MODELS.glob("*.toml"))
+BUNDLED = sorted(p for p in MODELS.glob("*.toml") if not p.name.endswith("_priors.toml"))
 
 # A valid scene to start from: Gaussian beam, extended diffuse target at 30°, 0.05/km.
 BASE = {

@@ -21,6 +21,7 @@ each chunk is sharded over the available devices (``jax.sharding``).
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 import math
 
@@ -41,6 +42,9 @@ __all__ = [
     "posterior_draws",
     "sobol_first_order",
     "uncertainty_budget",
+    "check_group",
+    "format_forecast",
+    "suggest_ranges",
     "ForecastError",
 ]
 
@@ -56,6 +60,26 @@ def scene_from_posterior(posterior) -> Scene:
 
     text = posterior.attrs["scene_toml"]
     return parse_scene(tomllib.loads(text), posterior.attrs.get("scene_path", "<posterior>"), text)
+
+
+def check_group(posterior, group: dict[str, str] | None) -> dict[str, str]:
+    """Validate a group choice against the posterior's group columns and labels.
+
+    Every key must be a group column of the calibration data; every label one of that
+    column's labels, or ``"new"``. Raises :class:`ForecastError` naming the bad entry.
+    """
+    group = dict(group or {})
+    known = json.loads(posterior.attrs.get("group_labels", "{}"))
+    for col, lab in group.items():
+        if col not in known:
+            cols = ", ".join(known) or "none"
+            raise ForecastError(f"group {col}={lab}: unknown group column (known: {cols})")
+        labels = [str(x) for x in known[col]]
+        if str(lab) != "new" and str(lab) not in labels:
+            raise ForecastError(
+                f"group {col}={lab}: unknown {col} label (known: {', '.join(labels)}, or new)"
+            )
+    return {str(k): str(v) for k, v in group.items()}
 
 
 def posterior_draws(
@@ -74,7 +98,7 @@ def posterior_draws(
     post = posterior["posterior"].to_dataset()
     free = json.loads(posterior.attrs.get("free_parameters", "[]"))
     priors = json.loads(posterior.attrs.get("priors_json", "{}"))
-    group = dict(group or {})
+    group = check_group(posterior, group)
     rng = np.random.default_rng(seed)
     out = {}
     n = post.sizes["chain"] * post.sizes["draw"]
@@ -119,14 +143,19 @@ def posterior_draws(
 
 
 def _sweep(scene: Scene, overrides: dict):
-    """Validate overrides; return (names, grids) with each grid a 1-D float array."""
-    names, grids = [], []
+    """Validate overrides; return (names, grids, scalars): each grid a 1-D float array
+    (a list adds a sweep dimension), scalars {key: float} (no dimension)."""
+    names, grids, scalars = [], [], {}
     for key, val in overrides.items():
         try:
             resolve_field(key)
         except SceneError as e:
             raise ForecastError(str(e)) from None
-        arr = np.atleast_1d(np.asarray(val, float))
+        try:
+            raw = np.asarray(val, float)
+        except (TypeError, ValueError):
+            raise ForecastError(f"{key}: expected a number or a list of numbers") from None
+        arr = np.atleast_1d(raw)
         if arr.ndim != 1 or arr.size == 0:
             raise ForecastError(f"{key}: expected a number or a list of numbers")
         for v in arr:
@@ -134,9 +163,14 @@ def _sweep(scene: Scene, overrides: dict):
                 validate_override(scene, key, float(v), "override")
             except SceneError as e:
                 raise ForecastError(str(e)) from None
+        if raw.ndim == 0:
+            scalars[key] = float(raw)
+            continue
+        if np.unique(arr).size != arr.size:
+            raise ForecastError(f"{key}: repeated values in the sweep")
         names.append(key)
         grids.append(arr)
-    return names, grids
+    return names, grids, scalars
 
 
 @functools.lru_cache(maxsize=32)
@@ -211,8 +245,8 @@ def forecast(
         raise ForecastError(f"credibility must be in (0, 1), got {credibility}")
     if p is not None and not 0.0 < p < 1.0:
         raise ForecastError(f"p must be in (0, 1), got {p}")
-    scene = scene or scene_from_posterior(posterior)
-    names, grids = _sweep(scene, overrides)
+    scene = scene_from_posterior(posterior) if scene is None else scene
+    names, grids, scalars = _sweep(scene, overrides)
     if ranges_m is not None:
         ranges_m = np.asarray(ranges_m, float)
         if (
@@ -224,8 +258,10 @@ def forecast(
             raise ForecastError("ranges must be positive and strictly increasing")
     atmos_override = any(
         resolve_field(k) in ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
-        for k in names
+        for k in [*names, *scalars]
     )
+    if scalars:
+        scene = _with_params(scene, **scalars)
     draws = posterior_draws(
         posterior,
         group,
@@ -233,6 +269,8 @@ def forecast(
         seed=seed,
         skip=("alpha_per_km",) if atmos_override else (),
     )
+    if not draws:
+        raise ForecastError("the posterior has no draws of any parameter to forecast from")
     s_total = next(iter(draws.values())).shape[0]
     shape = tuple(g.size for g in grids)
     # sweep grids broadcast against a trailing draw axis
@@ -279,6 +317,8 @@ def forecast(
     sdims = list(names)
     coords = {k: g for k, g in zip(names, grids, strict=True)}
     ds = xr.Dataset(coords=coords)
+    # scalar overrides: recorded as scalar coordinates (no dimension)
+    ds = ds.assign_coords({k: v for k, v in scalars.items()})
     ds["model_max_range_m"] = (sdims + ["sample"], cat["model"])
     ds["max_range_m"] = (sdims + ["sample"], cat["pred"])
     ds["status"] = (sdims + ["sample"], cat["status"])
@@ -325,6 +365,7 @@ def forecast(
             "credibility": float(credibility),
             "scene": scene.config.name,
             "draws": int(s_total),
+            "group": json.dumps(check_group(posterior, group)),
             "budget_method": "first-order Sobol, given-data binning estimator on "
             "posterior draws (see lrfcal.forecast.sobol_first_order)",
         }
@@ -404,35 +445,51 @@ def demo_forecast(posterior, scene: Scene, out_dir) -> None:
     print(f"\nfigure written to {path}")
 
 
+def _conditions(ds: xr.Dataset, dims) -> list[tuple[str, dict]]:
+    """[(label, selection)] for every combination of the swept values (one if none)."""
+    dims = list(dims)
+    if not dims:
+        return [("", {})]
+    out = []
+    for combo in itertools.product(*(ds[d].values for d in dims)):
+        out.append((", ".join(f"{v:g}" for v in combo), dict(zip(dims, combo, strict=True))))
+    return out
+
+
 def format_forecast(ds: xr.Dataset) -> str:
+    """A text summary: R_max quantiles, R at P_d (credible), P_d at a few ranges, budget."""
     sweep = [d for d in ds["max_range_quantiles"].dims if d != "quantile"]
-    lines = []
+    conds = _conditions(ds, sweep)
+    label = ", ".join(sweep)
+    width = max(14, len(label), *(len(k) for k, _ in conds))
     q = ds["max_range_quantiles"]
     head = "  ".join(f"{v:>8.0%}" for v in ds["quantile"].values)
-    label = sweep[0] if sweep else ""
-    lines.append(
-        f"{label:>14}  R_max quantiles [m] {head}   R(P_d≥{ds.attrs['p']:g}) "
-        f"@{ds.attrs['credibility']:.0%}"
-    )
-    it = [dict()] if not sweep else [{sweep[0]: v} for v in ds[sweep[0]].values]
-    for sel in it:
-        qs = q.sel(sel).values if sel else q.values
-        rp = (
-            ds["range_at_pd_credible_m"].sel(sel).values
-            if "range_at_pd_credible_m" in ds
-            else np.nan
+    has_rp = "range_at_pd_credible_m" in ds
+    has_req = "p_exceeds_required" in ds
+    lines = []
+    fixed = [c for c in ds.coords if ds[c].ndim == 0]
+    if fixed:
+        lines.append("scene overrides: " + ", ".join(f"{c} = {float(ds[c]):g}" for c in fixed))
+    title = f"{label:>{width}}  R_max quantiles [m] {head}"
+    if has_rp:
+        title += f"   R(P_d≥{ds.attrs['p']:g}) @{ds.attrs['credibility']:.0%}"
+    if has_req:
+        title += f"   P(R_max > {ds.attrs['required_range_m']:g} m)"
+    lines.append(title)
+    for key, sel in conds:
+        row = f"{key:>{width}}  {'':19} " + "  ".join(
+            f"{v:8.0f}" for v in np.ravel(q.sel(sel).values)
         )
-        key = f"{list(sel.values())[0]:g}" if sel else ""
-        lines.append(
-            f"{key:>14}  {'':19} "
-            + "  ".join(f"{v:8.0f}" for v in np.ravel(qs))
-            + f"   {float(rp):8.0f}"
-        )
+        if has_rp:
+            row += f"   {float(ds['range_at_pd_credible_m'].sel(sel)):>14.0f}"
+        if has_req:
+            row += f"   {float(ds['p_exceeds_required'].sel(sel)):>10.2f}"
+        lines.append(row)
     if "p_detect" in ds:
-        lines.append("\nP_d (mean [band]) at selected ranges:")
+        lines.append(f"\nP_d (mean [{ds.attrs['credibility']:.0%} band]) at selected ranges:")
         rr = ds.range_m.values
-        pick = rr[np.linspace(0, rr.size - 1, min(6, rr.size)).astype(int)]
-        for sel in it:
+        pick = rr[np.unique(np.linspace(0, rr.size - 1, min(6, rr.size)).astype(int))]
+        for key, sel in conds:
             cells = []
             for r in pick:
                 s2 = {**sel, "range_m": r}
@@ -441,9 +498,8 @@ def format_forecast(ds: xr.Dataset) -> str:
                     f"[{float(ds.p_detect_lo.sel(s2)):.2f},"
                     f"{float(ds.p_detect_hi.sel(s2)):.2f}]"
                 )
-            key = f"{list(sel.values())[0]:g}" if sel else ""
-            lines.append(f"{key:>14}  " + "  ".join(cells))
-    if "budget_first_order" in ds:
+            lines.append(f"{key:>{width}}  " + "  ".join(cells))
+    if "budget_first_order" in ds and ds.sizes.get("parameter", 0):
         lines.append(
             "\nUncertainty budget of log R_max (first-order Sobol): "
             + ", ".join(
@@ -452,3 +508,45 @@ def format_forecast(ds: xr.Dataset) -> str:
             )
         )
     return "\n".join(lines)
+
+
+def _nice_step(x: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 × 10^k that is >= x."""
+    k = math.floor(math.log10(x))
+    for m in (1.0, 2.0, 2.5, 5.0, 10.0):
+        if m * 10.0**k >= x * (1 - 1e-12):
+            return m * 10.0**k
+    return 10.0 ** (k + 1)
+
+
+def suggest_ranges(
+    posterior,
+    scene: Scene | None = None,
+    group: dict[str, str] | None = None,
+    n: int = 40,
+    **overrides,
+) -> np.ndarray:
+    """A range grid [m] for P_d: round steps from one step to twice the largest R_max at
+    the posterior-median parameters (over every swept value of ``overrides``)."""
+    scene = scene_from_posterior(posterior) if scene is None else scene
+    names, grids, scalars = _sweep(scene, overrides)
+    atmos = any(
+        resolve_field(k) in ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
+        for k in [*names, *scalars]
+    )
+    draws = posterior_draws(
+        posterior, group, max_draws=1000, skip=("alpha_per_km",) if atmos else ()
+    )
+    med = {k: float(np.median(v)) for k, v in draws.items() if k in PARAMS}
+    s = _with_params(scene, **med, **scalars)
+    vals = {}
+    if grids:
+        mesh = np.meshgrid(*grids, indexing="ij")
+        vals = {k: jnp.asarray(m.ravel()) for k, m in zip(names, mesh, strict=True)}
+    r = np.atleast_1d(np.asarray(max_range(_with_params(s, **vals)).range_m, float))
+    r = r[np.isfinite(r)]
+    top = float(r.max()) if r.size else 0.0
+    if top <= 0:
+        raise ForecastError("no finite R_max at the posterior median: give the ranges")
+    step = _nice_step(2.0 * top / n)
+    return np.arange(1, int(math.ceil(2.0 * top / step)) + 1) * step

@@ -1,0 +1,1282 @@
+"""``lrfcal bench``: accuracy-versus-time tables for every numerical knob of lrfcal.
+
+Each section is one function and one knob (or one comparison):
+
+1. ``forward``         log G throughput, against plain NumPy and a bare jitted kernel;
+2. ``newton_steps``    the unified root solver's fixed step count, against SciPy's
+                       vectorised Newton and a ``brentq`` loop;
+3. ``ellipse_nodes``   quadrature nodes of the Gaussian-beam fraction on an elliptical
+                       projection (and the equal-area circle);
+4. ``fading_nodes``    quadrature nodes of the fading average in P_d;
+5. ``sampler`` and ``likelihood``  reference problem (a): NUTS (cold and warm), emcee,
+                       MAP/Laplace, a plain emcee + NumPy + ``brentq`` baseline, and the
+                       range-versus-signal likelihood;
+6. ``posterior_draws`` Monte-Carlo error of forecast R_max quantiles against the number
+                       of posterior draws.
+
+Rules every section follows: warm up first (compile outside the timed region), time
+with :func:`time.perf_counter` around :func:`jax.block_until_ready`, report the median
+of several repeats, print *ratios* against a baseline run in the same process, and print
+the accuracy next to the time. Each knob writes ``<knob>.csv`` into the output folder
+(atomically: a temporary file, then :func:`os.replace`) and, where the knob trades time
+for accuracy, ``<knob>_pareto.png`` (time against error, log-log).
+
+A failing section prints its traceback and the run goes on; at the end
+:class:`BenchError` is raised naming the failed sections, so the command exits non-zero.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import datetime
+import functools
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+import tomllib
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["run_bench", "BenchError"]
+
+
+class BenchError(RuntimeError):
+    """One or more benchmark sections failed (their tracebacks were printed)."""
+
+
+# --------------------------------------------------------------------------------------
+# Helpers: files, timing, tables, plots.
+# --------------------------------------------------------------------------------------
+def _repo_file(rel: str) -> Path:
+    """A bundled model/data file: from the working directory, else the source tree."""
+    p = Path(rel)
+    if p.exists():
+        return p
+    here = Path(__file__).resolve().parents[2] / rel
+    return here if here.exists() else p
+
+
+def _median_time(fn: Callable[[], Any], repeats: int = 5, warmup: int = 1) -> float:
+    """Median wall time [s] of ``fn()`` over ``repeats`` calls, after ``warmup`` calls.
+
+    Every call is followed by :func:`jax.block_until_ready` on its result, so JAX's
+    asynchronous dispatch cannot hide work outside the timed region.
+    """
+    import jax
+
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _write_csv(out: Path, knob: str, rows: Sequence[dict]) -> Path:
+    """``<out>/<knob>.csv`` from a list of dicts (union of keys, first-seen order)."""
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: _csv_cell(r.get(k, "")) for k in cols})
+
+    return _atomic_write(out / f"{knob}.csv", write)
+
+
+def _csv_cell(v):
+    if isinstance(v, float | np.floating):
+        return repr(float(v))
+    if isinstance(v, np.integer | np.bool_):
+        return v.item()
+    return v
+
+
+def _fmt(v, spec: str) -> str:
+    if v is None or (isinstance(v, float | np.floating) and np.isnan(v)):
+        return "-"
+    if isinstance(v, str):
+        return v
+    return format(v, spec)
+
+
+def _print_table(knob: str, title: str, columns: Sequence[tuple[str, str, str]], rows) -> None:
+    """One table: a header line naming the knob, column heads, then one line per row.
+
+    ``columns`` are (key, heading, format spec); the width is the wider of the heading
+    and the widest cell.
+    """
+    cells = [[_fmt(r.get(k), spec) for k, _, spec in columns] for r in rows]
+    widths = [
+        max([len(h)] + [len(c[i]) for c in cells]) for i, (_, h, _) in enumerate(columns)
+    ]
+    print(f"\n== [{knob}] {title}")
+    print("  ".join(h.rjust(w) for (_, h, _), w in zip(columns, widths)))
+    print("  ".join("-" * w for w in widths))
+    for c in cells:
+        print("  ".join(x.rjust(w) for x, w in zip(c, widths)))
+
+
+def _pareto(
+    title: str,
+    series: dict[str, tuple[Sequence[float], Sequence[float], Sequence[str]]],
+    xlabel: str,
+    ylabel: str,
+    floor: float = 1e-17,
+):
+    """A log-log time-vs-error scatter (one line per series, points labelled).
+
+    Errors of exactly 0 are drawn at ``floor`` (the plot says so). Returns the figure;
+    the caller saves and closes it.
+    """
+    import matplotlib
+
+    if matplotlib.get_backend().lower() != "agg":
+        matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.6), layout="constrained")
+    floored = False
+    for name, (xs, ys, labels) in series.items():
+        xs = np.asarray(xs, float)
+        ys = np.asarray(ys, float)
+        floored |= bool(np.any(ys <= 0))
+        ys = np.where(ys > 0, ys, floor)
+        ax.plot(xs, ys, "o-", label=name)
+        for x, y, lab in zip(xs, ys, labels):
+            ax.annotate(lab, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel + (f" (0 drawn at {floor:g})" if floored else ""))
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _save_fig(fig, out: Path, knob: str) -> Path:
+    import matplotlib.pyplot as plt
+
+    try:
+        return _atomic_write(out / f"{knob}_pareto.png", lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    finally:
+        plt.close(fig)
+
+
+@dataclasses.dataclass
+class _Ctx:
+    quick: bool
+    out: Path
+    written: list[Path] = dataclasses.field(default_factory=list)
+    posterior: Any = None  # the reference-problem posterior (section 5), for section 6
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+    def csv(self, knob: str, rows) -> None:
+        self.written.append(_write_csv(self.out, knob, rows))
+
+    def fig(self, fig, knob: str) -> None:
+        self.written.append(_save_fig(fig, self.out, knob))
+
+
+def _kruapech_doc() -> dict:
+    return tomllib.loads(_repo_file("models/kruapech2010.toml").read_text(encoding="utf-8"))
+
+
+def _floats(scene) -> dict[str, float]:
+    return {k: float(np.asarray(v)) for k, v in scene.params.items() if np.ndim(v) == 0}
+
+
+# --------------------------------------------------------------------------------------
+# Independent NumPy / math versions of the two paper formulas (K(21), V(14)).
+# --------------------------------------------------------------------------------------
+def _np_log_gain_kruapech(p: dict, r: np.ndarray) -> np.ndarray:
+    """K(21): G = C η_t η_r ρ cosφ (D²/8R²) (1 - exp(-2r_t²/(θR)²)) exp(-2σR)."""
+    a = (
+        np.log(p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * p["cos_phi"])
+        + np.log(p["aperture_m"] ** 2 / 8.0)
+    )
+    x = 2.0 * p["radius_m"] ** 2 / (p["divergence_rad"] * r) ** 2
+    return a - 2.0 * np.log(r) + np.log(-np.expm1(-x)) - 2.0 * p["extinction_per_m"] * r
+
+
+def _np_log_gain_voxtel(p: dict, r: np.ndarray) -> np.ndarray:
+    """V(14): G = η_t η_r ρ cosφ (D²/4R²) min(1, A cosφ/(π(θR)²)) exp(-2σR), C = 1."""
+    cos = p["cos_phi"]
+    a = np.log(p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * cos) + np.log(
+        p["aperture_m"] ** 2 / 4.0
+    )
+    area = p["width_m"] * p["height_m"] * cos
+    frac = np.minimum(1.0, area / (math.pi * (p["divergence_rad"] * r) ** 2))
+    return a - 2.0 * np.log(r) + np.log(frac) - 2.0 * p["extinction_per_m"] * r
+
+
+class _KruapechRoot:
+    """h(u) = log G(e^u) - log(S_th/S_tx) for the Kruapech scene, in NumPy and in math.
+
+    Vectorised over C, ρ, cos φ, σ [1/m]; everything else from the scene file.
+    """
+
+    def __init__(self, p: dict):
+        self.k = math.log(p["eta_tx"] * p["eta_rx"]) + math.log(p["aperture_m"] ** 2 / 8.0)
+        self.l_req = math.log(p["min_signal"]) - math.log(p["tx_signal"])
+        self.x0 = 2.0 * p["radius_m"] ** 2 / p["divergence_rad"] ** 2  # x = x0 e^{-2u}
+
+    def a(self, c, rho, cphi):
+        return np.log(c * rho * cphi) + self.k
+
+    def h(self, u, a, sigma):
+        x = self.x0 * np.exp(-2.0 * u)
+        return a - 2.0 * u + np.log(-np.expm1(-x)) - 2.0 * sigma * np.exp(u) - self.l_req
+
+    def dh(self, u, a, sigma):
+        x = self.x0 * np.exp(-2.0 * u)
+        return -2.0 - 2.0 * x / np.expm1(x) - 2.0 * sigma * np.exp(u)
+
+    def h_scalar(self, u, a, sigma):
+        x = self.x0 * math.exp(-2.0 * u)
+        return a - 2.0 * u + math.log(-math.expm1(-x)) - 2.0 * sigma * math.exp(u) - self.l_req
+
+    def start(self, a, sigma):
+        """The closed-form upper bound min(u_UF, u_OF) (Lambert W), as lrfcal uses."""
+        from scipy.special import lambertw
+
+        u_uf0 = 0.5 * (a - self.l_req)
+        u_uf = u_uf0 - lambertw(sigma * np.exp(u_uf0)).real
+        u_of0 = 0.25 * (a + math.log(self.x0) - self.l_req)
+        u_of = u_of0 - lambertw(0.5 * sigma * np.exp(u_of0)).real
+        return np.minimum(u_uf, u_of)
+
+    def h_mp(self, u, a, sigma):
+        import mpmath as mp
+
+        x = mp.mpf(self.x0) * mp.exp(-2 * u)
+        return a - 2 * u + mp.log(-mp.expm1(-x)) - 2 * sigma * mp.exp(u) - mp.mpf(self.l_req)
+
+
+def _brentq_log_range(root: _KruapechRoot, a: float, sigma: float, **tol) -> float:
+    from scipy.optimize import brentq
+
+    return brentq(root.h_scalar, math.log(1.0), math.log(1e7), args=(a, sigma), **tol)
+
+
+# --------------------------------------------------------------------------------------
+# 1. Forward model throughput.
+# --------------------------------------------------------------------------------------
+def bench_forward(ctx: _Ctx) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import lrfcal
+
+    n = 200_000 if ctx.quick else 1_000_000
+    reps = 7
+    r = np.geomspace(100.0, 20_000.0, n)
+    rj = jnp.asarray(r)
+    kernel = jax.jit(lambda x: jnp.log(x) + jnp.exp(-x))
+    t_kernel = _median_time(lambda: kernel(rj), reps)
+    log_gain = jax.jit(lrfcal.log_gain)
+    rows = []
+    for name, np_fn, formula in (
+        ("kruapech2010", _np_log_gain_kruapech, "K(21)"),
+        ("voxtel2018", _np_log_gain_voxtel, "V(14)"),
+    ):
+        scene = lrfcal.load_scene(_repo_file(f"models/{name}.toml"))
+        p = _floats(scene)
+        t_jax = _median_time(lambda s=scene: log_gain(s, rj), reps)
+        t_np = _median_time(lambda p=p: np_fn(p, r), reps)
+        err = float(np.max(np.abs(np.asarray(log_gain(scene, rj)) - np_fn(p, r))))
+        rows.append(
+            {
+                "scene": name,
+                "formula": formula,
+                "n_ranges": n,
+                "lrfcal_evals_per_s": n / t_jax,
+                "numpy_evals_per_s": n / t_np,
+                "kernel_evals_per_s": n / t_kernel,
+                "ratio_vs_numpy": t_np / t_jax,
+                "ratio_vs_kernel": t_kernel / t_jax,
+                "target_vs_kernel": 0.4,
+                "target_met": t_kernel / t_jax >= 0.4,
+                "max_abs_dlogG": err,
+            }
+        )
+    ctx.csv("forward", rows)
+    _print_table(
+        "forward",
+        f"log_gain throughput on {n:.0e} ranges (jitted, float64; median of {reps}); "
+        "kernel = jit(log(x) + exp(-x)); accuracy = max |Δ log G| vs the NumPy formula "
+        "(= max rel. diff of G)",
+        [
+            ("scene", "scene", "s"),
+            ("formula", "numpy", "s"),
+            ("lrfcal_evals_per_s", "lrfcal eval/s", ".3g"),
+            ("numpy_evals_per_s", "numpy eval/s", ".3g"),
+            ("kernel_evals_per_s", "kernel eval/s", ".3g"),
+            ("ratio_vs_numpy", "x numpy", ".2f"),
+            ("ratio_vs_kernel", "x kernel", ".2f"),
+            ("target_met", ">=0.4x kernel", ""),
+            ("max_abs_dlogG", "max|dlogG|", ".1e"),
+        ],
+        rows,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# 2. Root solver: newton_steps.
+# --------------------------------------------------------------------------------------
+def bench_root(ctx: _Ctx) -> None:
+    import jax
+    import jax.numpy as jnp
+    from scipy.optimize import newton
+
+    import lrfcal
+    from lrfcal.rmax import DEFAULT_NEWTON_STEPS, Status
+
+    n = 2000 if ctx.quick else 10_000
+    n_brentq = 200
+    n_mp = 50
+    reps = 5
+    rng = np.random.default_rng(20240611)
+    c = 10.0 ** rng.uniform(-2.0, 0.0, n)
+    rho = rng.uniform(0.05, 0.6, n)
+    alpha = 10.0 ** rng.uniform(-2.0, math.log10(3.0), n)  # per km
+    cphi = rng.uniform(0.2, 1.0, n)
+    sigma = alpha * 1e-3
+    scene = lrfcal.load_scene(_repo_file("models/kruapech2010.toml"))
+    root = _KruapechRoot(_floats(scene))
+    a = root.a(c, rho, cphi)
+
+    # Reference: brentq at (nearly) full float64 precision on every scene.
+    t0 = time.perf_counter()
+    u_ref = np.array(
+        [
+            _brentq_log_range(root, a[i], sigma[i], xtol=1e-14, rtol=4e-16, maxiter=200)
+            for i in range(n)
+        ]
+    )
+    t_ref = time.perf_counter() - t0
+    r_ref = np.exp(u_ref)
+    # ... checked against mpmath (30 digits) on a subset.
+    mp_err = float("nan")
+    try:
+        import mpmath as mp
+
+        mp.mp.dps = 30
+        errs = []
+        for i in range(n_mp):
+            ai, si = mp.mpf(float(a[i])), mp.mpf(float(sigma[i]))
+            u_mp = mp.findroot(lambda u, ai=ai, si=si: root.h_mp(u, ai, si), mp.mpf(float(u_ref[i])))
+            errs.append(abs(float(mp.exp(u_mp)) - r_ref[i]) / float(mp.exp(u_mp)))
+        mp_err = max(errs)
+    except ImportError:
+        ctx.notes.append("newton_steps: mpmath not installed, brentq reference not cross-checked")
+
+    def rel_err(r):
+        return float(np.max(np.abs(np.asarray(r, np.float64) - r_ref) / r_ref))
+
+    @functools.partial(jax.jit, static_argnames="steps")
+    def solve(s, c, rho, alpha, cphi, steps):
+        return lrfcal.max_range(
+            lrfcal.with_params(s, C=c, rho=rho, alpha_per_km=alpha, cos_phi=cphi),
+            newton_steps=steps,
+        )
+
+    args64 = tuple(jnp.asarray(x) for x in (c, rho, alpha, cphi))
+    rows = []
+    for steps in range(1, 9):
+        t = _median_time(lambda steps=steps: solve(scene, *args64, steps=steps), reps)
+        res = solve(scene, *args64, steps=steps)
+        rows.append(
+            {
+                "method": "lrfcal.max_range",
+                "dtype": "float64",
+                "newton_steps": steps,
+                "n": n,
+                "seconds": t,
+                "solves_per_s": n / t,
+                "max_rel_err": rel_err(res.range_m),
+                "converged_frac": float(np.mean(np.asarray(res.status) == Status.SUCCESS)),
+            }
+        )
+    s32 = scene.astype(jnp.float32)
+    args32 = tuple(jnp.asarray(x, jnp.float32) for x in (c, rho, alpha, cphi))
+    t = _median_time(lambda: solve(s32, *args32, steps=DEFAULT_NEWTON_STEPS), reps)
+    res = solve(s32, *args32, steps=DEFAULT_NEWTON_STEPS)
+    rows.append(
+        {
+            "method": "lrfcal.max_range",
+            "dtype": "float32",
+            "newton_steps": DEFAULT_NEWTON_STEPS,
+            "n": n,
+            "seconds": t,
+            "solves_per_s": n / t,
+            "max_rel_err": rel_err(res.range_m),
+            "converged_frac": float(np.mean(np.asarray(res.status) == Status.SUCCESS)),
+        }
+    )
+
+    # Baseline (a): scipy.optimize.newton, vectorised over the arrays, from the same
+    # closed-form start, NumPy log G and its derivative.
+    def scipy_newton():
+        u0 = root.start(a, sigma)
+        return np.exp(newton(root.h, u0, fprime=root.dh, args=(a, sigma), tol=1e-12, maxiter=50))
+
+    t_newton = _median_time(scipy_newton, reps)
+    rows.append(
+        {
+            "method": "scipy.optimize.newton (vectorised, tol 1e-12)",
+            "dtype": "float64",
+            "newton_steps": "until tol",
+            "n": n,
+            "seconds": t_newton,
+            "solves_per_s": n / t_newton,
+            "max_rel_err": rel_err(scipy_newton()),
+            "converged_frac": 1.0,
+        }
+    )
+    # Baseline (b): a brentq Python loop (default tolerances) on a subset.
+    idx = np.arange(min(n_brentq, n))
+
+    def brentq_loop():
+        return np.exp([_brentq_log_range(root, a[i], sigma[i]) for i in idx])
+
+    t_bq = _median_time(brentq_loop, 3)
+    rb = brentq_loop()
+    rows.append(
+        {
+            "method": f"scipy.optimize.brentq loop ({idx.size} scenes, default tol)",
+            "dtype": "float64",
+            "newton_steps": "until tol",
+            "n": idx.size,
+            "seconds": t_bq,
+            "solves_per_s": idx.size / t_bq,
+            "max_rel_err": float(np.max(np.abs(rb - r_ref[idx]) / r_ref[idx])),
+            "converged_frac": 1.0,
+        }
+    )
+    rows.append(
+        {
+            "method": "reference: brentq xtol 1e-14 rtol 4e-16 (all scenes)",
+            "dtype": "float64",
+            "newton_steps": "until tol",
+            "n": n,
+            "seconds": t_ref,
+            "solves_per_s": n / t_ref,
+            "max_rel_err": mp_err,
+            "converged_frac": 1.0,
+            "note": f"max_rel_err here is vs mpmath findroot (dps 30) on {n_mp} scenes",
+        }
+    )
+    rate_newton = n / t_newton
+    rate_bq = idx.size / t_bq
+    for r in rows:
+        r["x_scipy_newton"] = r["solves_per_s"] / rate_newton
+        r["x_brentq"] = r["solves_per_s"] / rate_bq
+    ctx.csv("newton_steps", rows)
+    _print_table(
+        "newton_steps",
+        f"lrfcal.max_range on {n} random Kruapech scenes (C, rho, alpha, cos_phi varied; "
+        f"jitted; median of {reps}); error = max |R - R_ref|/R_ref, R_ref = brentq "
+        f"(xtol 1e-14, rtol 4e-16) on all scenes, itself checked against mpmath (dps 30) "
+        f"on {n_mp}",
+        [
+            ("method", "method", "s"),
+            ("dtype", "dtype", "s"),
+            ("newton_steps", "steps", ""),
+            ("solves_per_s", "solves/s", ".3g"),
+            ("x_scipy_newton", "x newton", ".2f"),
+            ("x_brentq", "x brentq", ".0f"),
+            ("max_rel_err", "max rel err", ".1e"),
+            ("converged_frac", "converged", ".3f"),
+        ],
+        rows,
+    )
+    default = next(
+        r for r in rows if r["dtype"] == "float64" and r["newton_steps"] == DEFAULT_NEWTON_STEPS
+    )
+    print(
+        f"unified (steps={DEFAULT_NEWTON_STEPS}, float64) vs vectorised scipy newton: "
+        f"{default['x_scipy_newton']:.2f}x (target >= 3x: "
+        f"{'met' if default['x_scipy_newton'] >= 3 else 'NOT met'}); vs brentq loop: "
+        f"{default['x_brentq']:.0f}x (target >= 300x: "
+        f"{'met' if default['x_brentq'] >= 300 else 'NOT met'}); errors "
+        f"{default['max_rel_err']:.1e} / {rows[-3]['max_rel_err']:.1e} / "
+        f"{rows[-2]['max_rel_err']:.1e}"
+    )
+    if np.isfinite(mp_err):
+        print(f"reference check: brentq vs mpmath on {n_mp} scenes, max rel diff {mp_err:.1e}")
+    f64 = [r for r in rows if r["method"] == "lrfcal.max_range" and r["dtype"] == "float64"]
+    fig = _pareto(
+        "max_range: newton_steps (float64) vs baselines",
+        {
+            "lrfcal float64": (
+                [1e6 * r["seconds"] / r["n"] for r in f64],
+                [r["max_rel_err"] for r in f64],
+                [str(r["newton_steps"]) for r in f64],
+            ),
+            "lrfcal float32": (
+                [1e6 * rows[8]["seconds"] / n],
+                [rows[8]["max_rel_err"]],
+                [str(DEFAULT_NEWTON_STEPS)],
+            ),
+            "scipy newton (vec.)": (
+                [1e6 * t_newton / n],
+                [rows[9]["max_rel_err"]],
+                [""],
+            ),
+            "brentq loop": ([1e6 * t_bq / idx.size], [rows[10]["max_rel_err"]], [""]),
+        },
+        "time per solve [µs]",
+        "max relative error of R_max",
+    )
+    ctx.fig(fig, "newton_steps")
+
+
+# --------------------------------------------------------------------------------------
+# 3. Ellipse quadrature nodes.
+# --------------------------------------------------------------------------------------
+def bench_ellipse(ctx: _Ctx) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import lrfcal
+
+    n = 200_000
+    reps = 5
+    r = jnp.asarray(np.geomspace(50.0, 20_000.0, n))
+    log_gain = jax.jit(lrfcal.log_gain)
+    max_range = jax.jit(lambda s: lrfcal.max_range(s).range_m)
+    inc_deg = math.degrees(math.acos(1.0 / 3.0))  # projected ellipse a = 3b
+
+    def make(method: str, nodes: int):
+        doc = _kruapech_doc()
+        doc["name"] = "kruapech_tilted_circle"
+        tg = doc["target"]
+        tg.pop("cos_incidence")
+        tg.update(
+            incidence_deg=inc_deg,
+            tilt_shrinks_target=True,
+            ellipse_method=method,
+            ellipse_nodes=nodes,
+        )
+        return lrfcal.parse_scene(doc, "<bench: tilted circle, a = 3b>")
+
+    ref = make("quadrature", 256)
+    g_ref = np.asarray(log_gain(ref, r))
+    rm_ref = float(max_range(ref))
+    configs = [("quadrature", k) for k in (1, 2, 4, 8, 16, 32)] + [("equal_area", 0)]
+    t_base = None
+    rows = []
+    for method, k in configs:
+        s = make(method, max(k, 1))
+        t = _median_time(lambda s=s: log_gain(s, r), reps)
+        err = float(np.max(np.abs(np.asarray(log_gain(s, r)) - g_ref)))
+        rm = float(max_range(s))
+        if method == "quadrature" and k == 16:
+            t_base = t
+        rows.append(
+            {
+                "method": method,
+                "ellipse_nodes": k if method == "quadrature" else "-",
+                "n_ranges": n,
+                "seconds": t,
+                "ns_per_eval": 1e9 * t / n,
+                "max_abs_dlogG": err,
+                "rmax_rel_err": abs(rm - rm_ref) / rm_ref,
+            }
+        )
+    t_ref = _median_time(lambda: log_gain(ref, r), reps)
+    rows.append(
+        {
+            "method": "reference quadrature",
+            "ellipse_nodes": 256,
+            "n_ranges": n,
+            "seconds": t_ref,
+            "ns_per_eval": 1e9 * t_ref / n,
+            "max_abs_dlogG": 0.0,
+            "rmax_rel_err": 0.0,
+        }
+    )
+    for row in rows:
+        row["x_time_default16"] = row["seconds"] / t_base
+    ctx.csv("ellipse_nodes", rows)
+    _print_table(
+        "ellipse_nodes",
+        f"log_gain on {n:.0e} ranges (50 m-20 km), Kruapech circle tilted to a = 3b "
+        f"(incidence {inc_deg:.2f} deg); error vs 256 nodes: max |Δ log G| over ranges "
+        "and the rel. error of R_max; time ratio vs the default 16 nodes",
+        [
+            ("method", "method", "s"),
+            ("ellipse_nodes", "nodes", ""),
+            ("ns_per_eval", "ns/eval", ".1f"),
+            ("x_time_default16", "x time(16)", ".2f"),
+            ("max_abs_dlogG", "max|dlogG|", ".1e"),
+            ("rmax_rel_err", "R_max rel err", ".1e"),
+        ],
+        rows,
+    )
+    q = [row for row in rows if row["method"] == "quadrature"]
+    ea = rows[len(configs) - 1]
+    fig = _pareto(
+        "ellipse_nodes: tilted circle (a = 3b), error vs 256 nodes",
+        {
+            "quadrature": (
+                [row["ns_per_eval"] for row in q],
+                [row["max_abs_dlogG"] for row in q],
+                [str(row["ellipse_nodes"]) for row in q],
+            ),
+            "equal_area": ([ea["ns_per_eval"]], [ea["max_abs_dlogG"]], ["eq.area"]),
+        },
+        "time per log_gain evaluation [ns]",
+        "max |Δ log G|",
+    )
+    ctx.fig(fig, "ellipse_nodes")
+
+
+# --------------------------------------------------------------------------------------
+# 4. Fading quadrature nodes for P_d.
+# --------------------------------------------------------------------------------------
+def bench_fading(ctx: _Ctx) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import lrfcal
+
+    n = 50_000 if ctx.quick else 200_000
+    reps = 5
+    doc0 = tomllib.loads(_repo_file("models/vehicle_side.toml").read_text(encoding="utf-8"))
+    base = lrfcal.parse_scene(doc0, "models/vehicle_side.toml")
+    r_max = float(lrfcal.max_range(base).range_m)
+    r = jnp.asarray(np.geomspace(0.3 * r_max, 2.0 * r_max, n))
+    pd = jax.jit(lrfcal.detection_probability)
+    r90 = jax.jit(lambda s: lrfcal.range_at_probability(s, 0.9).range_m)
+
+    def make(model: str, nodes: int):
+        doc = copy.deepcopy(doc0)
+        if model == "gamma":
+            doc["receiver"]["fading"] = {"model": "gamma", "speckle_modes": 4, "nodes": nodes}
+        else:
+            doc["receiver"]["fading"]["nodes"] = nodes
+        return lrfcal.parse_scene(doc, f"<bench: vehicle_side, {model} fading>")
+
+    rows = []
+    series = {}
+    for model in ("lognormal", "gamma"):
+        ref = make(model, 128)
+        p_ref = np.asarray(pd(ref, r))
+        r90_ref = float(r90(ref))
+        t_ref = _median_time(lambda ref=ref: pd(ref, r), reps)
+        sub = []
+        t_default = None
+        for k in (4, 8, 16, 32, 64):
+            s = make(model, k)
+            t = _median_time(lambda s=s: pd(s, r), reps)
+            if k == 16:
+                t_default = t
+            sub.append(
+                {
+                    "fading": model + (" (M = 4)" if model == "gamma" else " (s_I^2 = 0.2)"),
+                    "nodes": k,
+                    "n_ranges": n,
+                    "seconds": t,
+                    "ns_per_eval": 1e9 * t / n,
+                    "max_abs_dPd": float(np.max(np.abs(np.asarray(pd(s, r)) - p_ref))),
+                    "r90_rel_err": abs(float(r90(s)) - r90_ref) / r90_ref,
+                }
+            )
+        sub.append(
+            {
+                "fading": sub[0]["fading"],
+                "nodes": "128 (ref)",
+                "n_ranges": n,
+                "seconds": t_ref,
+                "ns_per_eval": 1e9 * t_ref / n,
+                "max_abs_dPd": 0.0,
+                "r90_rel_err": 0.0,
+            }
+        )
+        for row in sub:
+            row["x_time_default16"] = row["seconds"] / t_default
+        series[model] = (
+            [row["ns_per_eval"] for row in sub[:-1]],
+            [row["max_abs_dPd"] for row in sub[:-1]],
+            [str(row["nodes"]) for row in sub[:-1]],
+        )
+        rows += sub
+    ctx.csv("fading_nodes", rows)
+    _print_table(
+        "fading_nodes",
+        f"detection_probability of models/vehicle_side.toml on {n:.0e} ranges "
+        f"({0.3 * r_max:.0f}-{2 * r_max:.0f} m); error vs 128 nodes: max |ΔP_d| and the "
+        "rel. error of R at P_d = 0.9; time ratio vs the default 16 nodes",
+        [
+            ("fading", "fading", "s"),
+            ("nodes", "nodes", ""),
+            ("ns_per_eval", "ns/eval", ".1f"),
+            ("x_time_default16", "x time(16)", ".2f"),
+            ("max_abs_dPd", "max|dP_d|", ".1e"),
+            ("r90_rel_err", "R_0.9 rel err", ".1e"),
+        ],
+        rows,
+    )
+    fig = _pareto(
+        "fading_nodes: P_d error vs 128 nodes (vehicle_side)",
+        series,
+        "time per P_d evaluation [ns]",
+        "max |ΔP_d|",
+    )
+    ctx.fig(fig, "fading_nodes")
+
+
+# --------------------------------------------------------------------------------------
+# 5. Sampler and likelihood on reference problem (a).
+# --------------------------------------------------------------------------------------
+_QUANTILES = (0.05, 0.5, 0.95)
+
+
+def _posterior_columns(dt) -> dict[str, np.ndarray]:
+    """Flat draws of log_identified and alpha_per_km per condition from a DataTree."""
+    post = dt["posterior"].to_dataset()
+    out = {"log_identified": post["log_identified"].values.reshape(-1)}
+    al = post["alpha_per_km"]
+    dim = [d for d in al.dims if d not in ("chain", "draw")][0]
+    for i, lab in enumerate(al.coords[dim].values):
+        out[f"alpha_per_km[{lab}]"] = al.isel({dim: i}).values.reshape(-1)
+    return out
+
+
+def _quantile_shift(cols: dict, ref: dict) -> dict[str, float]:
+    """|q(cols) - q(ref)| / sd(ref) per parameter and quantile (keys "name@q05")."""
+    out = {}
+    for name, x_ref in ref.items():
+        sd = float(np.std(x_ref))
+        for q in _QUANTILES:
+            d = abs(float(np.quantile(cols[name], q)) - float(np.quantile(x_ref, q))) / sd
+            out[f"{name}@q{round(100 * q):02d}"] = d
+    return out
+
+
+def _max_shift(shift: dict, q: float) -> float:
+    tag = f"@q{round(100 * q):02d}"
+    return max(v for k, v in shift.items() if k.endswith(tag))
+
+
+class _NumpyPosterior:
+    """The reference-problem posterior in plain NumPy/math: brentq per row per call.
+
+    Unconstrained coordinates: logit for C in (0.01, 1), ρ in (0.01, 1), cos φ in
+    (0.2, 1) (the prior supports); log for the three α [1/km] and sigma_obs.
+    """
+
+    def __init__(self, scene, obs, labels: Sequence[str], alpha_loc: dict):
+        self.root = _KruapechRoot(_floats(scene))
+        self.y = np.log(obs.max_range_m)
+        codes, lab = obs.groups["condition"]
+        order = [list(lab).index(x) for x in labels]
+        self.labels = list(labels)
+        self.codes = np.array([order.index(c) for c in codes])
+        self.alpha_loc = np.array([alpha_loc[x] for x in labels])
+        self.failures = 0
+
+    @staticmethod
+    def _bounded(t, lo, hi):
+        s = 1.0 / (1.0 + math.exp(-t))
+        log_s, log_1ms = -math.log1p(math.exp(-t)), -math.log1p(math.exp(t))
+        return lo + (hi - lo) * s, math.log(hi - lo) + log_s + log_1ms
+
+    def constrain(self, x):
+        c, j1 = self._bounded(x[0], 0.01, 1.0)
+        rho, j2 = self._bounded(x[1], 0.01, 1.0)
+        cphi, j3 = self._bounded(x[2], 0.2, 1.0)
+        alpha = np.exp(x[3:6])
+        sig = math.exp(x[6])
+        return c, rho, cphi, alpha, sig, j1 + j2 + j3 + float(np.sum(x[3:6])) + x[6]
+
+    def unconstrain(self, c, rho, cphi, alpha, sig):
+        def logit(v, lo, hi):
+            s = (v - lo) / (hi - lo)
+            return math.log(s) - math.log1p(-s)
+
+        return np.array(
+            [logit(c, 0.01, 1.0), logit(rho, 0.01, 1.0), logit(cphi, 0.2, 1.0)]
+            + [math.log(v) for v in alpha]
+            + [math.log(sig)]
+        )
+
+    def log_lik_rows(self, c, rho, cphi, alpha, sig) -> np.ndarray:
+        a = math.log(c * rho * cphi) + self.root.k
+        out = np.empty(self.y.size)
+        for i, (y, g) in enumerate(zip(self.y, self.codes)):  # one brentq per row
+            u = _brentq_log_range(self.root, a, 1e-3 * alpha[g])
+            out[i] = -math.log(sig) - 0.5 * math.log(2 * math.pi) - 0.5 * ((y - u) / sig) ** 2
+        return out
+
+    def __call__(self, x) -> float:
+        if not np.all(np.isfinite(x)) or np.any(np.abs(x) > 50):
+            return -np.inf
+        c, rho, cphi, alpha, sig, logjac = self.constrain(x)
+        lp = logjac
+        lp += -0.5 * ((rho - 0.21) / 0.03) ** 2  # truncnormal; uniform C, cos φ: constant
+        la = np.log(alpha)
+        lp += float(np.sum(-la - 0.5 * ((la - self.alpha_loc) / 0.3) ** 2))  # lognormal
+        lp += -0.5 * (sig / 0.2) ** 2  # halfnormal
+        try:
+            return lp + float(np.sum(self.log_lik_rows(c, rho, cphi, alpha, sig)))
+        except ValueError:  # no sign change: outside where the model has a root
+            self.failures += 1
+            return -np.inf
+
+
+def bench_sampler(ctx: _Ctx) -> None:
+    import emcee
+
+    import lrfcal
+    from lrfcal.data import load_observations
+    from lrfcal.inference.calibrate import calibrate
+    from lrfcal.inference.priors import load_priors
+
+    quick = ctx.quick
+    chains, draws, warmup = (2, 300, 300) if quick else (4, 1000, 500)
+    e_warm, e_draws = (300, 700) if quick else (500, 2000)
+    base_steps = 40 if quick else 600
+    scene = lrfcal.load_scene(_repo_file("models/kruapech2010.toml"))
+    obs = load_observations(_repo_file("data/ref_a_kruapech_visibility.csv"))
+    priors = load_priors(_repo_file("models/kruapech2010_priors.toml"))
+
+    def run(**kw):
+        t0 = time.perf_counter()
+        dt = calibrate(scene, obs, priors, progress=False, **kw)
+        wall = time.perf_counter() - t0
+        checks = json.loads(dt.attrs["gate"])["checks"]
+        return dt, wall, checks
+
+    nuts_kw = dict(sampler="nuts", chains=chains, draws=draws, warmup=warmup)
+    dt_cold, wall_cold, ck_cold = run(seed=0, **nuts_kw)
+    ctx.posterior = dt_cold
+    dt_warm, wall_warm, ck_warm = run(seed=1, **nuts_kw)
+    dt_em, wall_em, ck_em = run(sampler="emcee", draws=e_draws, warmup=e_warm, seed=0)
+    dt_map, wall_map, _ = run(sampler="map", seed=0)
+    dt_sig, wall_sig, ck_sig = run(seed=0, likelihood="signal", **nuts_kw)
+    if quick:
+        dt_ref, wall_ref, ck_ref, ref_label = dt_cold, wall_cold, ck_cold, "main run (quick)"
+    else:
+        dt_ref, wall_ref, ck_ref = run(
+            sampler="nuts", chains=4, draws=4000, warmup=1000, seed=2
+        )
+        ref_label = "4 x 4000 draws, 1000 warmup"
+    ref_cols = _posterior_columns(dt_ref)
+
+    # Baseline: plain emcee + NumPy + brentq, same walkers and moves as lrfcal's emcee.
+    settings = json.loads(dt_em.attrs["sampler_settings"])
+    walkers = int(settings["walkers"])
+    tau_jit = np.asarray(json.loads(dt_em.attrs["emcee_autocorr_time"]))
+    labels = [str(x) for x in dt_cold["posterior"]["alpha_per_km"].coords["condition"].values]
+    alpha_loc = dict(dict(priors["alpha_per_km"].args)["loc"])
+    npost = _NumpyPosterior(scene, obs, labels, alpha_loc)
+    post = dt_cold["posterior"].to_dataset()
+    flat = {k: post[k].values.reshape(-1, *post[k].shape[2:]) for k in post.data_vars}
+    pick = np.random.default_rng(3).choice(flat["C"].shape[0], walkers, replace=False)
+    p0 = np.array(
+        [
+            npost.unconstrain(
+                flat["C"][i], flat["rho"][i], flat["cos_phi"][i], flat["alpha_per_km"][i],
+                flat["sigma_obs"][i],
+            )
+            for i in pick
+        ]
+    )
+    # accuracy check: the NumPy log-likelihood against lrfcal's at the same draws
+    ll = dt_cold["log_likelihood"]["max_range_m"].values.reshape(-1, obs.n)
+    ll_err = max(
+        float(
+            np.max(
+                np.abs(
+                    npost.log_lik_rows(
+                        flat["C"][i], flat["rho"][i], flat["cos_phi"][i],
+                        flat["alpha_per_km"][i], flat["sigma_obs"][i],
+                    )
+                    - ll[i]
+                )
+            )
+        )
+        for i in pick[:10]
+    )
+    sampler = emcee.EnsembleSampler(
+        walkers,
+        7,
+        npost,
+        moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
+    )
+    sampler._random = np.random.mtrand.RandomState(0)
+    t0 = time.perf_counter()
+    sampler.run_mcmc(p0, base_steps, progress=False)
+    t_base = time.perf_counter() - t0
+    steps_per_s = base_steps / t_base
+    if quick:
+        tau_base, tau_src = float(np.max(tau_jit)), "lrfcal emcee run (same walkers, moves)"
+    else:
+        tau_own = sampler.get_autocorr_time(discard=base_steps // 3, quiet=True, tol=0)
+        tau_base = max(float(np.max(tau_own)), float(np.max(tau_jit)))
+        tau_src = "max of its own and lrfcal emcee's"
+    ess_per_s_base = steps_per_s * walkers / tau_base
+    chain = sampler.get_chain(discard=base_steps // 3, flat=True)
+    base_cols: dict[str, np.ndarray] = {}
+    cons = [npost.constrain(x) for x in chain]
+    base_cols["log_identified"] = np.array([math.log(c[0] * c[1] * c[2]) for c in cons])
+    for j, lab in enumerate(labels):
+        base_cols[f"alpha_per_km[{lab}]"] = np.array([c[3][j] for c in cons])
+
+    def row(name, dt, wall, ck, *, ess=None, ess_kind="bulk"):
+        secs = float(dt.attrs["sampling_seconds"])
+        e = ck.get("ess_bulk_min", float("nan")) if ess is None else ess
+        sh = _quantile_shift(_posterior_columns(dt), ref_cols)
+        return {
+            "run": name,
+            "wall_s": wall,
+            "sampler_s": secs,
+            "min_ess": e,
+            "ess_kind": ess_kind,
+            "divergences": ck.get("divergences", "-"),
+            "ess_per_s_sampler": e / secs,
+            "ess_per_s_wall": e / wall,
+            "gate_passed": json.loads(dt.attrs["gate"])["passed"],
+            "max_shift_q05": _max_shift(sh, 0.05),
+            "max_shift_q50": _max_shift(sh, 0.5),
+            "max_shift_q95": _max_shift(sh, 0.95),
+            **sh,
+        }
+
+    size = f"{chains}x{draws}+{warmup}w"
+    rows = [
+        row(f"nuts cold {size} (seed 0)", dt_cold, wall_cold, ck_cold),
+        row(f"nuts warm {size} (seed 1)", dt_warm, wall_warm, ck_warm),
+        row(
+            f"emcee (jit) {walkers}w x {e_draws}+{e_warm}",
+            dt_em,
+            wall_em,
+            ck_em,
+            ess=float(np.min(json.loads(dt_em.attrs["emcee_ess"]))),
+            ess_kind="autocorr",
+        ),
+    ]
+    map_row = row("map + laplace (1000 draws)", dt_map, wall_map, {})
+    map_row.update(min_ess=float("nan"), ess_per_s_sampler=float("nan"), ess_per_s_wall=float("nan"))
+    rows.append(map_row)
+    bsh = _quantile_shift(base_cols, ref_cols)
+    rows.append(
+        {
+            "run": f"baseline emcee+numpy+brentq {walkers}w x {base_steps}",
+            "wall_s": t_base,
+            "sampler_s": t_base,
+            "min_ess": base_steps * walkers / tau_base,
+            "ess_kind": f"tau={tau_base:.1f} ({tau_src})",
+            "divergences": "-",
+            "ess_per_s_sampler": ess_per_s_base,
+            "ess_per_s_wall": ess_per_s_base,
+            "gate_passed": "-",
+            "max_shift_q05": _max_shift(bsh, 0.05),
+            "max_shift_q50": _max_shift(bsh, 0.5),
+            "max_shift_q95": _max_shift(bsh, 0.95),
+            "steps_per_s": steps_per_s,
+            "brentq_per_s": steps_per_s * walkers * obs.n,
+            "max_abs_dloglik_vs_lrfcal": ll_err,
+            **bsh,
+        }
+    )
+    for r in rows:
+        r["x_baseline_ess_per_s"] = r["ess_per_s_sampler"] / ess_per_s_base
+        r["x_baseline_ess_per_s_wall"] = r["ess_per_s_wall"] / ess_per_s_base
+    ctx.csv("sampler", rows)
+    _print_table(
+        "sampler",
+        f"reference problem (a), calibrate(): wall = whole call (compile, MAP init, "
+        f"sampling, DataTree), sampler = sampling_seconds; ESS = min bulk ESS (emcee: "
+        f"autocorrelation ESS); accuracy = max over log_identified and alpha_per_km of "
+        f"|Δquantile|/sd vs reference ({ref_label})",
+        [
+            ("run", "run", "s"),
+            ("wall_s", "wall s", ".1f"),
+            ("sampler_s", "sampler s", ".1f"),
+            ("min_ess", "min ESS", ".0f"),
+            ("divergences", "div", ""),
+            ("ess_per_s_sampler", "ESS/s", ".1f"),
+            ("x_baseline_ess_per_s", "x base", ".1f"),
+            ("x_baseline_ess_per_s_wall", "x base(wall)", ".1f"),
+            ("max_shift_q05", "dq05/sd", ".3f"),
+            ("max_shift_q50", "dq50/sd", ".3f"),
+            ("max_shift_q95", "dq95/sd", ".3f"),
+        ],
+        rows,
+    )
+    warm = rows[1]
+    print(
+        f"NUTS (warm) ESS/s over the baseline: {warm['x_baseline_ess_per_s']:.1f}x on sampler "
+        f"time, {warm['x_baseline_ess_per_s_wall']:.1f}x on wall time (target >= 20x: "
+        f"{'met' if warm['x_baseline_ess_per_s'] >= 20 else 'NOT met'}). Baseline: "
+        f"{steps_per_s:.2f} steps/s = {steps_per_s * walkers * obs.n:.0f} brentq/s, tau "
+        f"{tau_base:.1f} from {tau_src}; its log-likelihood matches lrfcal's to "
+        f"{ll_err:.1e}; {npost.failures} bracket failures."
+    )
+    if quick:
+        print(
+            "(quick: the baseline ran only a few steps from posterior draws, so its "
+            "quantile shifts are noisy; the reference is the main NUTS run itself)"
+        )
+
+    # The likelihood knob.
+    lrows = []
+    for name, dt, wall, ck in (
+        ("range (exact root solve)", dt_cold, wall_cold, ck_cold),
+        ("signal (linearised)", dt_sig, wall_sig, ck_sig),
+    ):
+        r = row(name, dt, wall, ck)
+        lrows.append({"likelihood": r.pop("run"), **r})
+    if not quick:
+        r = row("range reference", dt_ref, wall_ref, ck_ref)
+        lrows.append({"likelihood": r.pop("run") + f" ({ref_label})", **r})
+    for r in lrows:
+        r["x_time_range"] = r["sampler_s"] / lrows[0]["sampler_s"]
+    ctx.csv("likelihood", lrows)
+    _print_table(
+        "likelihood",
+        f"NUTS {size}, seed 0: range vs signal likelihood; shift = |Δquantile|/sd (max "
+        f"over log_identified and alpha_per_km per condition) vs the range-likelihood "
+        f"reference ({ref_label})",
+        [
+            ("likelihood", "likelihood", "s"),
+            ("wall_s", "wall s", ".1f"),
+            ("sampler_s", "sampler s", ".1f"),
+            ("x_time_range", "x time", ".2f"),
+            ("min_ess", "min ESS", ".0f"),
+            ("ess_per_s_sampler", "ESS/s", ".1f"),
+            ("max_shift_q05", "dq05/sd", ".3f"),
+            ("max_shift_q50", "dq50/sd", ".3f"),
+            ("max_shift_q95", "dq95/sd", ".3f"),
+        ],
+        lrows,
+    )
+    # MC noise floor of a quantile shift: sd of a quantile ~ sqrt(q(1-q)/ESS)/pdf.
+    ess_min = ck_cold.get("ess_bulk_min", float("nan"))
+    print(
+        f"(MC noise of a median in sd units with ESS {ess_min:.0f}: ~{1.25 / math.sqrt(ess_min):.3f};"
+        " shifts below about twice that are indistinguishable from noise)"
+    )
+
+
+# --------------------------------------------------------------------------------------
+# 6. Number of posterior draws for a forecast.
+# --------------------------------------------------------------------------------------
+def bench_draws(ctx: _Ctx) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import lrfcal
+
+    scene = lrfcal.load_scene(_repo_file("models/kruapech2010.toml"))
+    dt = ctx.posterior
+    if dt is None:
+        from lrfcal.data import load_observations
+        from lrfcal.inference.calibrate import calibrate
+        from lrfcal.inference.priors import load_priors
+
+        print("(sampler section gave no posterior: running a 2 x 300 NUTS calibration)")
+        dt = calibrate(
+            scene,
+            load_observations(_repo_file("data/ref_a_kruapech_visibility.csv")),
+            load_priors(_repo_file("models/kruapech2010_priors.toml")),
+            chains=2,
+            draws=300,
+            warmup=300,
+            progress=False,
+        )
+    post = dt["posterior"].to_dataset()
+    c, rho, cphi = (post[k].values.reshape(-1) for k in ("C", "rho", "cos_phi"))
+    pool = c.size
+    forecast = lrfcal.with_params(scene, alpha_per_km=0.3)
+
+    @jax.jit
+    def rmax(c, rho, cphi):
+        r = lrfcal.max_range(lrfcal.with_params(forecast, C=c, rho=rho, cos_phi=cphi)).range_m
+        return r, jnp.quantile(r, jnp.asarray(_QUANTILES))
+
+    r_all = np.asarray(rmax(jnp.asarray(c), jnp.asarray(rho), jnp.asarray(cphi))[0])
+    q_all = np.quantile(r_all, _QUANTILES)
+    rng = np.random.default_rng(11)
+    n_boot = 500
+    rows = []
+    for n in (100, 400, 1000, 4000):
+        idx = rng.choice(pool, n, replace=n > pool)
+        args = tuple(jnp.asarray(x[idx]) for x in (c, rho, cphi))
+        t = _median_time(lambda args=args: rmax(*args), 5)
+        boot = r_all[rng.integers(0, pool, size=(n_boot, n))]
+        qs = np.quantile(boot, _QUANTILES, axis=1)  # (3, n_boot)
+        sd = qs.std(axis=1, ddof=1)
+        rows.append(
+            {
+                "draws": n,
+                "pool": pool,
+                "resampled": n > pool,
+                "seconds": t,
+                "ms": 1e3 * t,
+                **{f"q{round(100 * q):02d}_m": float(v) for q, v in zip(_QUANTILES, q_all)},
+                **{f"sd_q{round(100 * q):02d}_m": float(v) for q, v in zip(_QUANTILES, sd)},
+                **{f"rel_sd_q{round(100 * q):02d}": float(v / m) for q, v, m in zip(_QUANTILES, sd, q_all)},
+                "max_rel_sd": float(np.max(sd / q_all)),
+            }
+        )
+    for r in rows:
+        r["x_time_100"] = r["seconds"] / rows[0]["seconds"]
+    ctx.csv("posterior_draws", rows)
+    _print_table(
+        "posterior_draws",
+        f"forecast R_max (Kruapech at alpha 0.3/km) per posterior draw (C, rho, cos_phi "
+        f"from the reference posterior, {pool} draws); MC error = bootstrap sd "
+        f"({n_boot} resamples) of the 5/50/95 % quantiles; time = jitted max_range + "
+        "quantiles (median of 5)",
+        [
+            ("draws", "draws", "d"),
+            ("ms", "ms", ".2f"),
+            ("x_time_100", "x time(100)", ".2f"),
+            ("sd_q05_m", "sd q05 m", ".1f"),
+            ("sd_q50_m", "sd q50 m", ".1f"),
+            ("sd_q95_m", "sd q95 m", ".1f"),
+            ("max_rel_sd", "max rel sd", ".2e"),
+            ("resampled", "n>pool", ""),
+        ],
+        rows,
+    )
+    print(
+        f"quantiles (all {pool} draws): "
+        + ", ".join(f"q{round(100 * q):02d} = {v:.0f} m" for q, v in zip(_QUANTILES, q_all))
+        + ". Bootstrap sds treat draws as independent; for MCMC draws scale by "
+        "sqrt(n/ESS)."
+        + (" n > pool rows resample the pool with replacement." if pool < 4000 else "")
+    )
+    fig = _pareto(
+        "posterior_draws: MC error of forecast R_max quantiles",
+        {
+            "max rel. sd of q05/q50/q95": (
+                [r["ms"] for r in rows],
+                [r["max_rel_sd"] for r in rows],
+                [str(r["draws"]) for r in rows],
+            )
+        },
+        "time to compute [ms]",
+        "Monte-Carlo relative sd",
+    )
+    ctx.fig(fig, "posterior_draws")
+
+
+# --------------------------------------------------------------------------------------
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or "unknown"
+
+
+def _header(quick: bool, out: Path) -> None:
+    import jax
+
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    print("=" * 78)
+    print(f"lrfcal bench  {'--quick' if quick else 'full'} mode   {now}")
+    print(f"CPU: {_cpu_model()}; cores: {os.cpu_count()} ({usable} usable)")
+    print(
+        f"jax {jax.__version__}, backend {jax.default_backend()}, "
+        f"{jax.device_count()} devices, x64 {jax.config.read('jax_enable_x64')}"
+    )
+    print(f"output: {out}")
+    print("=" * 78)
+
+
+SECTIONS: tuple[tuple[str, Callable[[_Ctx], None]], ...] = (
+    ("forward", bench_forward),
+    ("newton_steps", bench_root),
+    ("ellipse_nodes", bench_ellipse),
+    ("fading_nodes", bench_fading),
+    ("sampler", bench_sampler),
+    ("posterior_draws", bench_draws),
+)
+
+
+def run_bench(quick: bool, out: Path, sections: Sequence[str] | None = None) -> list[Path]:
+    """Run the benchmark sections, print one table per knob, write CSVs and plots.
+
+    Args:
+        quick: smaller sizes (about 2 minutes on 2 cores) instead of the full run.
+        out: folder for ``<knob>.csv`` and ``<knob>_pareto.png``.
+        sections: names from :data:`SECTIONS` to run (default: all).
+
+    Returns:
+        the files written.
+
+    Raises:
+        BenchError: after all sections ran, if any of them failed.
+    """
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = _Ctx(quick=quick, out=out)
+    _header(quick, out)
+    t_all = time.perf_counter()
+    failed: list[tuple[str, BaseException]] = []
+    for name, fn in SECTIONS:
+        if sections is not None and name not in sections:
+            continue
+        t0 = time.perf_counter()
+        try:
+            fn(ctx)
+        except Exception as e:  # noqa: BLE001 - reported, then re-raised at the end
+            print(f"\n== [{name}] FAILED: {type(e).__name__}: {e}")
+            traceback.print_exc()
+            failed.append((name, e))
+        print(f"({name}: {time.perf_counter() - t0:.1f} s)")
+    for note in ctx.notes:
+        print(f"note: {note}")
+    print(f"\nwrote {len(ctx.written)} files to {out}: " + ", ".join(p.name for p in ctx.written))
+    print(f"total {time.perf_counter() - t_all:.1f} s")
+    if failed:
+        names = ", ".join(n for n, _ in failed)
+        raise BenchError(f"benchmark sections failed: {names}") from failed[0][1]
+    return ctx.written
