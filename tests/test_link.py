@@ -11,6 +11,7 @@ also used by test_rmax.py, test_detection.py and test_hard_cases.py.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 
@@ -241,7 +242,8 @@ def mp_log_required(spec: Spec):
         return mp.log(mp.mpf(spec.th_J) / mp.mpf(spec.tx_J))
 
 
-def mp_root(spec: Spec, guess_m: float | None = None, log_offset=0.0):
+@functools.lru_cache(maxsize=None)
+def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
     """R [m, mpf] with mp_log_gain(R) = log(S_th/S_tx) + log_offset, by mpmath.findroot.
 
     Solved for u = log R. Without a guess the root is bracketed by walking out from 1 m
@@ -256,7 +258,7 @@ def mp_root(spec: Spec, guess_m: float | None = None, log_offset=0.0):
 
         if guess_m is not None:
             u0 = mp.log(mp.mpf(guess_m))
-            u = mp.findroot(h, (u0, u0 * (1 + mp.mpf(2) ** -20) + mp.mpf(2) ** -20))
+            u = mp.findroot(h, (u0, u0 + mp.mpf(2) ** -45 * (1 + abs(u0))))
         else:
             lo = hi = mp.mpf(0)
             step = mp.mpf(1)
@@ -282,9 +284,20 @@ def rel_err(got, ref) -> float:
 # ======================================================================================
 # Module-level jitted helpers (shared, so each scene structure compiles once per dtype).
 # ======================================================================================
-log_gain_jit = jax.jit(lrfcal.log_gain)
-log_fraction_jit = jax.jit(log_fraction_on_target)
-max_range_jit = jax.jit(lrfcal.max_range)
+#: These programs run for microseconds but take ~1 s each to compile with LLVM's full
+#: pipeline; the cheaper pipeline cuts the suite's compile time 2-3x. It changes no
+#: semantics (XLA:CPU uses IEEE arithmetic without fast-math at every level).
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+def jit(fun, **kw):
+    """jax.jit with :data:`FAST_COMPILE`."""
+    return jax.jit(fun, compiler_options=FAST_COMPILE, **kw)
+
+
+log_gain_jit = jit(lrfcal.log_gain)
+log_fraction_jit = jit(log_fraction_on_target)
+max_range_jit = jit(lrfcal.max_range)
 
 
 def tangent(scene: Scene, key: str) -> Scene:
@@ -535,7 +548,7 @@ def random_specs(draw):
     return spec
 
 
-@jax.jit
+@jit
 def _link_properties(scene, t_rho, t_ext, ranges):
     """log G, d log G/d log R, d log G/dρ, d log G/dσ (float64), and log G in float32."""
 

@@ -20,6 +20,7 @@ from test_link import (
     BEAMS,
     DPS,
     half_axes,
+    jit,
     K_C,
     K_C_LAST_DIGIT,
     K_MIN_POWER_W,
@@ -39,8 +40,8 @@ from lrfcal import Status
 
 jax.config.update("jax_enable_x64", True)
 
-#: d log G/d log R at the root: -2 (Ω) - 2σR (T²) + d log F/d log R ∈ [-2, 0].
-max_range_grad_jit = jax.jit(jax.grad(lambda s: lrfcal.max_range(s).range_m))
+#: dR_max/d(every parameter), one compile per scene structure.
+max_range_grad_jit = jit(jax.grad(lambda s: lrfcal.max_range(s).range_m))
 
 
 def scene_at(kind: str, beam: str, alpha_per_km: float, r_star: float, k: float | None):
@@ -242,11 +243,11 @@ def test_continuity_across_crossover():
     def log_r(tt):
         return jnp.log(lrfcal.max_range(lrfcal.with_params(scene, C=jnp.exp(tt))).range_m)
 
-    u, du = jax.jit(jax.vmap(jax.value_and_grad(log_r)))(jnp.asarray(t))
+    u, du = jit(jax.vmap(jax.value_and_grad(log_r)))(jnp.asarray(t))
     u, du = np.asarray(u), np.asarray(du)
     assert math.exp(u[0]) < 0.1 * r0 and math.exp(u[-1]) > 10 * r0
     assert np.all(np.abs(np.diff(u)) <= 0.5 * dt * (1 + 1e-12))
-    x = np.logspace(-6, 3, 20001)
+    x = np.logspace(-6, 2.5, 20001)  # 2x g'(x) -> 0 at both ends
     g_prime = np.gradient(2 * x / np.expm1(x), x)
     sigma_r_max = sigma * math.exp(u.max())
     bound = (2 * sigma_r_max + np.max(np.abs(2 * x * g_prime))) / 8

@@ -40,6 +40,7 @@ import tempfile
 import time
 import tomllib
 import traceback
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -121,7 +122,7 @@ def _csv_cell(v):
 
 
 def _fmt(v, spec: str) -> str:
-    if v is None or (isinstance(v, float | np.floating) and np.isnan(v)):
+    if v is None:
         return "-"
     if isinstance(v, str):
         return v
@@ -282,6 +283,10 @@ class _KruapechRoot:
         return a - 2 * u + mp.log(-mp.expm1(-x)) - 2 * sigma * mp.exp(u) - mp.mpf(self.l_req)
 
 
+#: scipy's brentq refuses rtol below 4·eps (8.9e-16); the reference uses that floor.
+_BRENTQ_RTOL_MIN = 4.0 * np.finfo(float).eps
+
+
 def _brentq_log_range(root: _KruapechRoot, a: float, sigma: float, **tol) -> float:
     from scipy.optimize import brentq
 
@@ -379,7 +384,7 @@ def bench_root(ctx: _Ctx) -> None:
     t0 = time.perf_counter()
     u_ref = np.array(
         [
-            _brentq_log_range(root, a[i], sigma[i], xtol=1e-14, rtol=4e-16, maxiter=200)
+            _brentq_log_range(root, a[i], sigma[i], xtol=1e-14, rtol=_BRENTQ_RTOL_MIN, maxiter=200)
             for i in range(n)
         ]
     )
@@ -485,7 +490,7 @@ def bench_root(ctx: _Ctx) -> None:
     )
     rows.append(
         {
-            "method": "reference: brentq xtol 1e-14 rtol 4e-16 (all scenes)",
+            "method": "reference: brentq xtol 1e-14 rtol 8.9e-16 (all scenes)",
             "dtype": "float64",
             "newton_steps": "until tol",
             "n": n,
@@ -506,7 +511,7 @@ def bench_root(ctx: _Ctx) -> None:
         "newton_steps",
         f"lrfcal.max_range on {n} random Kruapech scenes (C, rho, alpha, cos_phi varied; "
         f"jitted; median of {reps}); error = max |R - R_ref|/R_ref, R_ref = brentq "
-        f"(xtol 1e-14, rtol 4e-16) on all scenes, itself checked against mpmath (dps 30) "
+        f"(xtol 1e-14, rtol 8.9e-16 = scipy's floor) on all scenes, itself checked against mpmath (dps 30) "
         f"on {n_mp}",
         [
             ("method", "method", "s"),
@@ -564,18 +569,37 @@ def bench_root(ctx: _Ctx) -> None:
 # --------------------------------------------------------------------------------------
 # 3. Ellipse quadrature nodes.
 # --------------------------------------------------------------------------------------
+def _np_log_fraction_ellipse(a: float, b: float, w2: np.ndarray, nodes: int = 4096):
+    """Reference log F of a centred Gaussian beam on an ellipse: the polar form
+    1 - (1/2π)∫exp(-2ρ(ψ)²/w²)dψ by the periodic midpoint rule with ``nodes`` points on a
+    quarter period (NumPy, independent of lrfcal; -expm1 per node, so no cancellation).
+    Its error decays like exp(-4·nodes·b/a): at round-off for a/b = 3 and 4096 nodes.
+    """
+    psi = (np.arange(nodes) + 0.5) * (0.5 * math.pi / nodes)
+    rho2 = (a * b) ** 2 / (b**2 * np.cos(psi) ** 2 + a**2 * np.sin(psi) ** 2)
+    out = np.empty(np.shape(w2))
+    flat_w2, flat_out = np.ravel(w2), out.reshape(-1)
+    for i in range(0, flat_w2.size, 256):
+        x = 2.0 * rho2[None, :] / flat_w2[i : i + 256, None]
+        flat_out[i : i + 256] = np.log(np.mean(-np.expm1(-x), axis=1))
+    return out
+
+
 def bench_ellipse(ctx: _Ctx) -> None:
     import jax
-    import jax.numpy as jnp
 
     import lrfcal
 
-    n = 200_000
+    n = 50_000 if ctx.quick else 200_000
+    n_err = 2000  # ranges where the error is measured against the NumPy reference
     reps = 5
-    r = jnp.asarray(np.geomspace(50.0, 20_000.0, n))
+    r_np = np.geomspace(50.0, 20_000.0, n)
+    r = jax.numpy.asarray(r_np)
+    r_err = np.geomspace(50.0, 20_000.0, n_err)
     log_gain = jax.jit(lrfcal.log_gain)
     max_range = jax.jit(lambda s: lrfcal.max_range(s).range_m)
-    inc_deg = math.degrees(math.acos(1.0 / 3.0))  # projected ellipse a = 3b
+    cos_phi = 1.0 / 3.0
+    inc_deg = math.degrees(math.acos(cos_phi))  # projected ellipse a = 3b
 
     def make(method: str, nodes: int):
         doc = _kruapech_doc()
@@ -590,16 +614,41 @@ def bench_ellipse(ctx: _Ctx) -> None:
         )
         return lrfcal.parse_scene(doc, "<bench: tilted circle, a = 3b>")
 
-    ref = make("quadrature", 256)
-    g_ref = np.asarray(log_gain(ref, r))
-    rm_ref = float(max_range(ref))
+    # Reference: K(21) with F from the NumPy polar quadrature (4096 nodes).
+    s0 = make("quadrature", 16)
+    p = _floats(s0)
+    a_ax, b_ax = p["radius_m"], p["radius_m"] * p["cos_phi"]
+    const = np.log(
+        p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * p["cos_phi"]
+    ) + np.log(p["aperture_m"] ** 2 / 8.0)
+    sig = p["extinction_per_m"]
+
+    def ref_log_gain(rr):
+        w2 = (p["divergence_rad"] * rr) ** 2
+        return const - 2 * np.log(rr) + _np_log_fraction_ellipse(a_ax, b_ax, w2) - 2 * sig * rr
+
+    g_ref = ref_log_gain(r_err)
+    l_req = math.log(p["min_signal"]) - math.log(p["tx_signal"])
+    from scipy.optimize import brentq
+
+    rm_ref = math.exp(
+        brentq(
+            lambda u: float(ref_log_gain(np.array([math.exp(u)]))[0]) - l_req,
+            0.0,
+            math.log(1e6),
+            xtol=1e-14,
+            rtol=_BRENTQ_RTOL_MIN,
+        )
+    )
     configs = [("quadrature", k) for k in (1, 2, 4, 8, 16, 32)] + [("equal_area", 0)]
+    if not ctx.quick:
+        configs += [("quadrature", k) for k in (64, 128, 256)]
     t_base = None
     rows = []
     for method, k in configs:
         s = make(method, max(k, 1))
         t = _median_time(lambda s=s: log_gain(s, r), reps)
-        err = float(np.max(np.abs(np.asarray(log_gain(s, r)) - g_ref)))
+        err = float(np.max(np.abs(np.asarray(log_gain(s, jax.numpy.asarray(r_err))) - g_ref)))
         rm = float(max_range(s))
         if method == "quadrature" and k == 16:
             t_base = t
@@ -614,26 +663,15 @@ def bench_ellipse(ctx: _Ctx) -> None:
                 "rmax_rel_err": abs(rm - rm_ref) / rm_ref,
             }
         )
-    t_ref = _median_time(lambda: log_gain(ref, r), reps)
-    rows.append(
-        {
-            "method": "reference quadrature",
-            "ellipse_nodes": 256,
-            "n_ranges": n,
-            "seconds": t_ref,
-            "ns_per_eval": 1e9 * t_ref / n,
-            "max_abs_dlogG": 0.0,
-            "rmax_rel_err": 0.0,
-        }
-    )
     for row in rows:
         row["x_time_default16"] = row["seconds"] / t_base
     ctx.csv("ellipse_nodes", rows)
     _print_table(
         "ellipse_nodes",
         f"log_gain on {n:.0e} ranges (50 m-20 km), Kruapech circle tilted to a = 3b "
-        f"(incidence {inc_deg:.2f} deg); error vs 256 nodes: max |Δ log G| over ranges "
-        "and the rel. error of R_max; time ratio vs the default 16 nodes",
+        f"(incidence {inc_deg:.2f} deg; median of {reps}); error vs an independent NumPy "
+        f"polar quadrature (4096 nodes) on {n_err} ranges: max |Δ log G| and the rel. "
+        f"error of R_max (ref {rm_ref:.2f} m); time ratio vs the default 16 nodes",
         [
             ("method", "method", "s"),
             ("ellipse_nodes", "nodes", ""),
@@ -645,9 +683,9 @@ def bench_ellipse(ctx: _Ctx) -> None:
         rows,
     )
     q = [row for row in rows if row["method"] == "quadrature"]
-    ea = rows[len(configs) - 1]
+    ea = next(row for row in rows if row["method"] == "equal_area")
     fig = _pareto(
-        "ellipse_nodes: tilted circle (a = 3b), error vs 256 nodes",
+        "ellipse_nodes: tilted circle (a = 3b), error vs NumPy reference",
         {
             "quadrature": (
                 [row["ns_per_eval"] for row in q],
@@ -692,8 +730,16 @@ def bench_fading(ctx: _Ctx) -> None:
     series = {}
     for model in ("lognormal", "gamma"):
         ref = make(model, 128)
-        p_ref = np.asarray(pd(ref, r))
-        r90_ref = float(r90(ref))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            p_ref = np.asarray(pd(ref, r))
+            r90_ref = float(r90(ref))
+        if caught:
+            msgs = sorted({str(w.message) for w in caught})
+            ctx.notes.append(
+                f"fading_nodes: building the 128-node {model} reference raised "
+                f"{len(caught)} warning(s): {'; '.join(msgs)}"
+            )
         t_ref = _median_time(lambda ref=ref: pd(ref, r), reps)
         sub = []
         t_default = None

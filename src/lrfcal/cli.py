@@ -4,6 +4,7 @@ row, and exit status 2; no traceback."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -289,6 +290,129 @@ def cmd_bench(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ forecast
+def _float_list(flag: str, values, positive: bool = False) -> list[float]:
+    out = []
+    for text in values:
+        try:
+            v = float(text)
+        except ValueError:
+            raise UserError(f"{flag}: not a number: {text!r}") from None
+        if not math.isfinite(v):
+            raise UserError(f"{flag}: must be finite, got {text}")
+        if positive and not v > 0:
+            raise UserError(f"{flag}: must be positive, got {text}")
+        if not v >= 0:
+            raise UserError(f"{flag}: must be >= 0, got {text}")
+        if v in out:
+            raise UserError(f"{flag}: value {text} given twice")
+        out.append(v)
+    return out
+
+
+def _ranges_km(text: str):
+    import numpy as np
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise UserError(f"--ranges-km: expected A:B:STEP in km, got {text!r}")
+    try:
+        a, b, step = (float(x) for x in parts)
+    except ValueError:
+        raise UserError(f"--ranges-km: not a number in {text!r} (want A:B:STEP in km)") from None
+    if not all(math.isfinite(x) for x in (a, b, step)):
+        raise UserError(f"--ranges-km: must be finite, got {text!r}")
+    if not a > 0:
+        raise UserError(f"--ranges-km: start must be positive, got {parts[0]}")
+    if not a < b:
+        raise UserError(f"--ranges-km: start {parts[0]} must be below end {parts[1]}")
+    if not step > 0:
+        raise UserError(f"--ranges-km: step must be positive, got {parts[2]}")
+    n = int(math.floor((b - a) / step + 1e-9)) + 1
+    if n > 10000:
+        raise UserError(f"--ranges-km: {n} ranges is too many (at most 10000); use a larger step")
+    return (a + step * np.arange(n)) * 1e3
+
+
+def cmd_forecast(args) -> int:
+    _setup_jax()
+    import lrfcal
+    from lrfcal.forecast import (
+        ForecastError,
+        check_group,
+        format_forecast,
+        suggest_ranges,
+        write_forecast,
+    )
+    from lrfcal.forecast import forecast as run_forecast
+
+    out = Path(args.out) if args.out else None
+    if out is not None and out.suffix.lower() not in (".csv", ".nc"):
+        raise UserError(f"--out: unknown suffix {out.suffix or '(none)'!r} (use .csv or .nc)")
+    if args.plot:
+        from matplotlib.figure import Figure
+
+        kinds = Figure().canvas.get_supported_filetypes()
+        suffix = Path(args.plot).suffix.lower().lstrip(".")
+        if suffix not in kinds:
+            raise UserError(
+                f"--plot: unknown suffix {Path(args.plot).suffix or '(none)'!r} "
+                f"(use one of {', '.join('.' + k for k in sorted(kinds))})"
+            )
+    if not 0.0 < args.pd < 1.0:
+        raise UserError(f"--pd: must be in (0, 1), got {args.pd:g}")
+    if not 0.0 < args.credibility < 1.0:
+        raise UserError(f"--credibility: must be in (0, 1), got {args.credibility:g}")
+    req = args.required_km
+    if req is not None and not (req > 0 and math.isfinite(req)):
+        raise UserError(f"--required-km: must be positive, got {args.required_km:g}")
+    overrides = {}
+    if args.extinction_per_km is not None:
+        v = _float_list("--extinction-per-km", args.extinction_per_km)
+        overrides["extinction_per_km"] = v[0] if len(v) == 1 else v
+    if args.visibility_km is not None:
+        v = _float_list("--visibility-km", args.visibility_km, positive=True)
+        overrides["visibility_km"] = v[0] if len(v) == 1 else v
+    group = {}
+    for item in args.group or []:
+        col, sep, lab = item.partition("=")
+        if not sep or not col.strip() or not lab.strip():
+            raise UserError(f"--group: expected COL=LABEL, got {item!r}")
+        group[col.strip()] = lab.strip()
+    ranges = _ranges_km(args.ranges_km) if args.ranges_km is not None else None
+    try:
+        posterior = lrfcal.read_posterior(args.posterior)
+    except ValueError as e:  # not a posterior file (FileNotFoundError passes through)
+        raise UserError(str(e)) from None
+    try:
+        check_group(posterior, group, where="--group")
+    except ForecastError as e:
+        raise UserError(str(e)) from None
+    scene = lrfcal.load_scene(args.scene) if args.scene else None
+    if ranges is None:
+        ranges = suggest_ranges(posterior, scene, group, **overrides)
+    ds = run_forecast(
+        posterior,
+        scene,
+        ranges,
+        p=args.pd,
+        credibility=args.credibility,
+        required_range_m=None if args.required_km is None else args.required_km * 1e3,
+        group=group,
+        **overrides,
+    )
+    print(format_forecast(ds))
+    if out is not None:
+        write_forecast(ds, out)
+        print(f"\nwrote {out}")
+    if args.plot:
+        from lrfcal.plots import plot_forecast_summary, save_figure
+
+        save_figure(plot_forecast_summary(ds), args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
 # ------------------------------------------------------------------------------ main
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lrfcal", description=__doc__.splitlines()[0])
@@ -340,6 +464,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--out", default="bench-results")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("forecast", help="R_max and P_d forecasts from a posterior")
+    p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")
+    p.add_argument("--scene", help="forecast this scene (default: the calibrated one)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--extinction-per-km", nargs="+", metavar="X", help="one or a sweep")
+    g.add_argument("--visibility-km", nargs="+", metavar="V", help="one or a sweep")
+    p.add_argument("--ranges-km", metavar="A:B:STEP", help="ranges for P_d (km)")
+    p.add_argument("--pd", type=float, default=0.9, help="R where P_d = p (default 0.9)")
+    p.add_argument("--credibility", type=float, default=0.95)
+    p.add_argument("--required-km", type=float, help="also P(R_max > R)")
+    p.add_argument("--group", nargs="+", metavar="COL=LABEL", help="label or new per column")
+    p.add_argument("--out", help="F.csv (tidy table) or F.nc (the whole Dataset)")
+    p.add_argument("--plot", help="summary figure, e.g. F.png")
+    p.set_defaults(func=cmd_forecast)
     return ap
 
 
@@ -347,6 +486,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("MPLBACKEND", "Agg")
     from lrfcal.data import ObservationError
+    from lrfcal.forecast import ForecastError
     from lrfcal.inference.model import CalibrationError
     from lrfcal.inference.priors import PriorError
     from lrfcal.scene import SceneError
@@ -359,6 +499,7 @@ def main(argv: list[str] | None = None) -> int:
         ObservationError,
         PriorError,
         CalibrationError,
+        ForecastError,
         FileNotFoundError,
     ) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -10,7 +10,9 @@ Optional group columns ``condition``, ``target``, ``unit`` label rows (priors ca
 one parameter per group). Any other column must be a scene field (``extinction_per_km``,
 ``visibility_km``, ``incidence_deg``, ``target.reflectance``, ...) and overrides the
 scene for that row. Every bad cell raises :class:`ObservationError` naming the file, the
-row (1-based, header = row 1) and the column. Nothing is dropped; the file is only read.
+row (1-based, header = row 1; blank and ``#`` comment lines are not rows, so the
+message adds the file's line number where it differs) and the column. Nothing is
+dropped; the file is only read.
 """
 
 from __future__ import annotations
@@ -105,18 +107,41 @@ def load_observations(path: str | Path) -> Observations:
         raw = path.read_bytes()
     except OSError as e:
         raise ObservationError(f"{path}: cannot read observations ({e.strerror})") from None
-    text = raw.decode("utf-8-sig")
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        raise ObservationError(
+            f"{path}: line {line}: not UTF-8 text (byte {e.start}); save the CSV as UTF-8"
+        ) from None
+    # (file line number, text) of every row: blank and comment lines are not rows
+    lines = [
+        (i + 1, ln)
+        for i, ln in enumerate(text.splitlines())
+        if ln.strip() and not ln.lstrip().startswith("#")
+    ]
     if not lines:
         raise ObservationError(f"{path}: empty file (no header, no rows)")
-    reader = csv.reader(lines)
-    header = [h.strip() for h in next(reader)]
-    body = list(reader)
+
+    def row_label(r: int) -> str:
+        """'row N' for row index r (header = 0), with the file line where it differs."""
+        line = lines[r][0]
+        return f"row {r + 1}" + (f" (line {line})" if line != r + 1 else "")
+
+    hdr = f"{row_label(0)} (header)"
+    parsed = []
+    for r, (_line, ln) in enumerate(lines):
+        try:
+            parsed.append(next(csv.reader([ln], strict=True)))
+        except csv.Error as e:
+            raise ObservationError(f"{path}: {row_label(r)}: not valid CSV ({e})") from None
+    header = [h.strip() for h in parsed[0]]
+    body = parsed[1:]
     if not body:
-        raise ObservationError(f"{path}: no data rows after the header")
+        raise ObservationError(f"{path}: {row_label(0)}: no data rows after the header")
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
-        raise ObservationError(f"{path}: column {dup!r}: appears twice in the header")
+        raise ObservationError(f"{path}: {hdr}, column {dup!r}: appears twice in the header")
 
     range_cols: dict[str, tuple[str, float]] = {}
     override_cols: dict[str, str] = {}
@@ -133,11 +158,12 @@ def load_observations(path: str | Path) -> Observations:
         if base is not None:
             if unit not in _RANGE_UNITS:
                 raise ObservationError(
-                    f"{path}: column {col!r}: unknown unit suffix {unit!r} (use _m or _km)"
+                    f"{path}: {hdr}, column {col!r}: unknown unit suffix {unit!r} (use _m or _km)"
                 )
             if base in range_cols:
                 raise ObservationError(
-                    f"{path}: column {col!r}: {base} given twice ({range_cols[base][0]} and {col})"
+                    f"{path}: {hdr}, column {col!r}: {base} given twice "
+                    f"({range_cols[base][0]} and {col})"
                 )
             range_cols[base] = (col, _RANGE_UNITS[unit])
             continue
@@ -145,12 +171,12 @@ def load_observations(path: str | Path) -> Observations:
             field = resolve_field(col)
         except SceneError:
             raise ObservationError(
-                f"{path}: column {col!r}: unknown column (expected max_range_m/_km, "
+                f"{path}: {hdr}, column {col!r}: unknown column (expected max_range_m/_km, "
                 f"range_lo_m/range_hi_m, range_m+shots+detections, {', '.join(GROUP_COLUMNS)}"
                 ", or a scene field such as extinction_per_km)"
             ) from None
         if field in ("calibration.operational_coefficient",):
-            raise ObservationError(f"{path}: column {col!r}: C is inferred, not an override")
+            raise ObservationError(f"{path}: {hdr}, column {col!r}: C is inferred, not an override")
         override_cols[col] = field
     if "range_lo" in range_cols and "range_hi" in range_cols:
         ulo, uhi = (
@@ -159,19 +185,29 @@ def load_observations(path: str | Path) -> Observations:
         )
         if ulo != uhi:
             raise ObservationError(
-                f"{path}: column {range_cols['range_hi'][0]!r}: unit does "
+                f"{path}: {hdr}, column {range_cols['range_hi'][0]!r}: unit does "
                 f"not match {range_cols['range_lo'][0]!r}"
             )
     if ("range_lo" in range_cols) != ("range_hi" in range_cols):
         missing = "range_hi_m" if "range_lo" in range_cols else "range_lo_m"
-        raise ObservationError(f"{path}: column {missing!r}: missing (censored rows need both)")
-    if "range" in range_cols and set(count_cols) != {"shots", "detections"}:
         raise ObservationError(
-            f"{path}: column 'shots'/'detections': trial rows need range_m, shots and detections"
+            f"{path}: {hdr}, column {missing!r}: missing (censored rows need both)"
+        )
+    if ("range" in range_cols or count_cols) and not (
+        "range" in range_cols and set(count_cols) == {"shots", "detections"}
+    ):
+        missing = next(
+            c
+            for c in ("range_m", "shots", "detections")
+            if c not in count_cols and not (c == "range_m" and "range" in range_cols)
+        )
+        raise ObservationError(
+            f"{path}: {hdr}, column {missing!r}: missing (trial rows need range_m, shots "
+            "and detections)"
         )
     if not range_cols:
         raise ObservationError(
-            f"{path}: no range column (max_range_m, range_lo_m/range_hi_m or range_m)"
+            f"{path}: {hdr}: no range column (max_range_m, range_lo_m/range_hi_m or range_m)"
         )
 
     n = len(body)
@@ -186,20 +222,24 @@ def load_observations(path: str | Path) -> Observations:
     idx = {c: i for i, c in enumerate(header)}
 
     for r, row in enumerate(body):
-        rowno = r + 2
+        rowno = row_label(r + 1)
         if len(row) != len(header):
+            if len(row) < len(header):
+                what = f"column {header[len(row)]!r}: missing cell"
+            else:
+                what = f"column {header[-1]!r}: extra cells after the last column"
             raise ObservationError(
-                f"{path}: row {rowno}: has {len(row)} cells, header has {len(header)}"
+                f"{path}: {rowno}, {what} (the row has {len(row)} cells, the header {len(header)})"
             )
         cell = {c: row[idx[c]].strip() for c in header}
         kinds = set()
         for base, (col, factor) in range_cols.items():
             if cell[col] == "":
                 continue
-            v = _parse_float(cell[col], f"{path}: row {rowno}, column {col!r}")
+            v = _parse_float(cell[col], f"{path}: {rowno}, column {col!r}")
             if v <= 0:
                 raise ObservationError(
-                    f"{path}: row {rowno}, column {col!r}: range must be positive, got {cell[col]}"
+                    f"{path}: {rowno}, column {col!r}: range must be positive, got {cell[col]}"
                 )
             key = {
                 "max_range": "max_range_m",
@@ -212,23 +252,24 @@ def load_observations(path: str | Path) -> Observations:
         for c in count_cols:
             if cell[c] == "":
                 continue
-            v = _parse_float(cell[c], f"{path}: row {rowno}, column {c!r}")
+            v = _parse_float(cell[c], f"{path}: {rowno}, column {c!r}")
             if v < 0 or v != int(v):
                 raise ObservationError(
-                    f"{path}: row {rowno}, column {c!r}: expected a "
-                    f"non-negative integer, got {cell[c]}"
+                    f"{path}: {rowno}, column {c!r}: expected a non-negative integer, got {cell[c]}"
                 )
             out[c][r] = v
             kinds.add("trial")
         if len(kinds) != 1:
-            what = (
-                "no range"
-                if not kinds
-                else "cells of several kinds (" + ", ".join(sorted(kinds)) + ")"
-            )
+            kind_cols = [col for col, _ in range_cols.values()] + count_cols
+            if kinds:
+                what = "cells of several kinds (" + ", ".join(sorted(kinds)) + ")"
+                kind_cols = [c for c in kind_cols if cell[c] != ""]
+            else:
+                what = "no range"
+            cols = ", ".join(repr(c) for c in kind_cols)
             raise ObservationError(
-                f"{path}: row {rowno}: {what}; fill exactly one of "
-                "max_range, range_lo+range_hi, range+shots+detections"
+                f"{path}: {rowno}, column{'s' if len(kind_cols) > 1 else ''} {cols}: {what}; "
+                "fill exactly one of max_range, range_lo+range_hi, range+shots+detections"
             )
         k = kinds.pop()
         if k == "censored":
@@ -236,11 +277,11 @@ def load_observations(path: str | Path) -> Observations:
             if np.isnan(lo) or np.isnan(hi):
                 col = range_cols["range_hi" if np.isnan(hi) else "range_lo"][0]
                 raise ObservationError(
-                    f"{path}: row {rowno}, column {col!r}: empty (censored rows need both bounds)"
+                    f"{path}: {rowno}, column {col!r}: empty (censored rows need both bounds)"
                 )
             if lo >= hi:
                 raise ObservationError(
-                    f"{path}: row {rowno}, column "
+                    f"{path}: {rowno}, column "
                     f"{range_cols['range_hi'][0]!r}: range_lo must be below "
                     f"range_hi, got {cell[range_cols['range_lo'][0]]} >= "
                     f"{cell[range_cols['range_hi'][0]]}"
@@ -250,30 +291,30 @@ def load_observations(path: str | Path) -> Observations:
                 if np.isnan(out[c][r]):
                     col = range_cols["range"][0] if c == "range_m" else c
                     raise ObservationError(
-                        f"{path}: row {rowno}, column {col!r}: empty (trial "
+                        f"{path}: {rowno}, column {col!r}: empty (trial "
                         "rows need range, shots and detections)"
                     )
             if out["detections"][r] > out["shots"][r]:
                 raise ObservationError(
-                    f"{path}: row {rowno}, column 'detections': "
+                    f"{path}: {rowno}, column 'detections': "
                     f"{int(out['detections'][r])} detections > "
                     f"{int(out['shots'][r])} shots"
                 )
             if out["shots"][r] == 0:
-                raise ObservationError(f"{path}: row {rowno}, column 'shots': must be >= 1")
+                raise ObservationError(f"{path}: {rowno}, column 'shots': must be >= 1")
         kind[r] = KIND_NAMES.index(k)
         for c in group_cols:
             if cell[c] == "":
-                raise ObservationError(f"{path}: row {rowno}, column {c!r}: empty group label")
+                raise ObservationError(f"{path}: {rowno}, column {c!r}: empty group label")
             groups_raw[c].append(cell[c])
         for c, field in override_cols.items():
             if cell[c] == "":
                 continue
-            v = _parse_float(cell[c], f"{path}: row {rowno}, column {c!r}")
+            v = _parse_float(cell[c], f"{path}: {rowno}, column {c!r}")
             from lrfcal.scene import validate_override
 
             try:
-                validate_override(None, field, v, f"{path}: row {rowno}, column {c!r}")
+                validate_override(None, field, v, f"{path}: {rowno}, column {c!r}")
             except SceneError as e:
                 raise ObservationError(str(e)) from None
             overrides[field][r] = v

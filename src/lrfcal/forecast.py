@@ -24,6 +24,7 @@ import functools
 import itertools
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +46,8 @@ __all__ = [
     "check_group",
     "format_forecast",
     "suggest_ranges",
+    "forecast_table",
+    "write_forecast",
     "ForecastError",
 ]
 
@@ -62,24 +65,33 @@ def scene_from_posterior(posterior) -> Scene:
     return parse_scene(tomllib.loads(text), posterior.attrs.get("scene_path", "<posterior>"), text)
 
 
-def check_group(posterior, group: dict[str, str] | None) -> dict[str, str]:
+def check_group(posterior, group: dict[str, str] | None, where: str = "group") -> dict[str, str]:
     """Validate a group choice against the posterior's group columns and labels.
 
     Every key must be a group column of the calibration data; every label one of that
-    column's labels, or ``"new"``. Raises :class:`ForecastError` naming the bad entry.
+    column's labels, or ``"new"`` (where a parameter per that column is partially
+    pooled). Raises :class:`ForecastError` naming ``where`` and the bad entry.
     """
-    group = dict(group or {})
+    group = {str(k): str(v) for k, v in dict(group or {}).items()}
     known = json.loads(posterior.attrs.get("group_labels", "{}"))
+    priors = json.loads(posterior.attrs.get("priors_json", "{}"))
     for col, lab in group.items():
         if col not in known:
             cols = ", ".join(known) or "none"
-            raise ForecastError(f"group {col}={lab}: unknown group column (known: {cols})")
+            raise ForecastError(f"{where} {col}={lab}: unknown group column (known: {cols})")
         labels = [str(x) for x in known[col]]
-        if str(lab) != "new" and str(lab) not in labels:
+        pooled = any(p.get("per") == col and p.get("pool") == "partial" for p in priors.values())
+        if lab == "new" and pooled:
+            continue
+        if lab not in labels:
+            hint = ", or new" if pooled else ""
+            why = "no parameter per " + col + " is partially pooled" if lab == "new" else ""
             raise ForecastError(
-                f"group {col}={lab}: unknown {col} label (known: {', '.join(labels)}, or new)"
+                f"{where} {col}={lab}: "
+                + (why if why else f"unknown {col} label")
+                + f" (known: {', '.join(labels)}{hint})"
             )
-    return {str(k): str(v) for k, v in group.items()}
+    return group
 
 
 def posterior_draws(
@@ -115,7 +127,9 @@ def posterior_draws(
         if dim not in group:
             raise ForecastError(
                 f"{name} is per {dim} ({', '.join(labels)}): choose one with "
-                f"group {dim}=<label>" + (" or new" if priors.get(name, {}).get("pool") else "")
+                f"group {dim}=<label>"
+                + (" or new" if priors.get(name, {}).get("pool") else "")
+                + f" (command line: --group {dim}=<label>)"
             )
         lab = group[dim]
         if lab == "new":
@@ -171,6 +185,18 @@ def _sweep(scene: Scene, overrides: dict):
         names.append(key)
         grids.append(arr)
     return names, grids, scalars
+
+
+def _overridden_params(keys) -> tuple[str, ...]:
+    """Calibrated parameters that overrides replace (their draws are not used): the
+    same field, an extinction/visibility for α, an incidence angle for cos φ."""
+    fields = {resolve_field(k) for k in keys}
+    out = [k for k in PARAMS if resolve_field(k) in fields]
+    if fields & {"atmosphere.extinction_per_km", "atmosphere.visibility_km"}:
+        out.append("alpha_per_km")
+    if "target.incidence_deg" in fields:
+        out.append("cos_phi")
+    return tuple(dict.fromkeys(out))
 
 
 @functools.lru_cache(maxsize=32)
@@ -237,9 +263,11 @@ def forecast(
             ``"new"`` for a partially pooled one.
         chunk: draws per compiled chunk (memory stays O(chunk × ranges × sweep)).
         devices: devices to shard each chunk over (default ``jax.devices()``).
-        overrides: scene fields, scalar or list (a list adds a sweep dimension), e.g.
-            ``visibility_km=[2, 5, 10]``. An extinction/visibility override replaces the
-            calibrated α.
+        overrides: scene fields, scalar or list (a list adds a sweep dimension named
+            after the field; a scalar adds none and is kept as a scalar coordinate),
+            e.g. ``visibility_km=[2, 5, 10]``. An override of a calibrated parameter
+            replaces its posterior draws (an extinction/visibility replaces α, an
+            incidence angle cos φ).
     """
     if not 0.0 < credibility < 1.0:
         raise ForecastError(f"credibility must be in (0, 1), got {credibility}")
@@ -256,10 +284,7 @@ def forecast(
             or np.any(np.diff(ranges_m) <= 0)
         ):
             raise ForecastError("ranges must be positive and strictly increasing")
-    atmos_override = any(
-        resolve_field(k) in ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
-        for k in [*names, *scalars]
-    )
+    overridden = _overridden_params([*names, *scalars])
     if scalars:
         scene = _with_params(scene, **scalars)
     draws = posterior_draws(
@@ -267,7 +292,7 @@ def forecast(
         group,
         max_draws=max_draws,
         seed=seed,
-        skip=("alpha_per_km",) if atmos_override else (),
+        skip=overridden,
     )
     if not draws:
         raise ForecastError("the posterior has no draws of any parameter to forecast from")
@@ -290,7 +315,7 @@ def forecast(
         sl = {k: np.pad(v[start:stop], (0, pad), mode="edge") for k, v in draws.items()}
         vals = {}
         for k in PARAMS:
-            if k in sl and not (k == "alpha_per_km" and atmos_override):
+            if k in sl:
                 vals[k] = _shard(jnp.asarray(sl[k]).reshape((1,) * len(shape) + (chunk,)), devices)
         s = _with_params(scene, **vals)
         if sweep_vals:
@@ -355,7 +380,7 @@ def forecast(
     budget = uncertainty_budget(
         draws,
         np.log(cat["model"].reshape(-1, s_total)[0]),
-        exclude=("alpha_per_km",) if atmos_override else (),
+        exclude=overridden,
     )
     ds["budget_first_order"] = (["parameter"], np.array(list(budget.values())))
     ds = ds.assign_coords(parameter=list(budget))
@@ -530,12 +555,8 @@ def suggest_ranges(
     the posterior-median parameters (over every swept value of ``overrides``)."""
     scene = scene_from_posterior(posterior) if scene is None else scene
     names, grids, scalars = _sweep(scene, overrides)
-    atmos = any(
-        resolve_field(k) in ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
-        for k in [*names, *scalars]
-    )
     draws = posterior_draws(
-        posterior, group, max_draws=1000, skip=("alpha_per_km",) if atmos else ()
+        posterior, group, max_draws=1000, skip=_overridden_params([*names, *scalars])
     )
     med = {k: float(np.median(v)) for k, v in draws.items() if k in PARAMS}
     s = _with_params(scene, **med, **scalars)
@@ -550,3 +571,84 @@ def suggest_ranges(
         raise ForecastError("no finite R_max at the posterior median: give the ranges")
     step = _nice_step(2.0 * top / n)
     return np.arange(1, int(math.ceil(2.0 * top / step)) + 1) * step
+
+
+def forecast_table(ds: xr.Dataset) -> list[dict[str, str]]:
+    """The forecast as a tidy (long) table: one number per row.
+
+    Columns: each swept field, each scalar override, ``quantity``, ``range_m`` (P_d rows,
+    and the required range of ``p_exceeds_required``), ``quantile`` (quantile rows and
+    the band edges ``p_detect_lo``/``p_detect_hi``) and ``value``. Quantities:
+    ``max_range_m``/``model_max_range_m`` (quantiles), ``range_at_pd_credible_m``,
+    ``p_exceeds_required``, ``p_detect``, ``p_detect_lo``, ``p_detect_hi``.
+    """
+    sweep = [d for d in ds["max_range_quantiles"].dims if d != "quantile"]
+    fixed = {c: f"{float(ds[c]):.10g}" for c in ds.coords if ds[c].ndim == 0}
+    a = 0.5 * (1.0 - float(ds.attrs["credibility"]))
+    rows: list[dict[str, str]] = []
+    for _key, sel in _conditions(ds, sweep):
+        base = {k: f"{float(v):.10g}" for k, v in sel.items()} | fixed
+
+        def add(quantity, value, range_m="", quantile="", base=base):
+            rows.append(
+                base
+                | {
+                    "quantity": quantity,
+                    "range_m": "" if range_m == "" else f"{float(range_m):.10g}",
+                    "quantile": "" if quantile == "" else f"{float(quantile):.10g}",
+                    "value": f"{float(value):.10g}",
+                }
+            )
+
+        for name, var in (
+            ("max_range_m", "max_range_quantiles"),
+            ("model_max_range_m", "model_max_range_quantiles"),
+        ):
+            qv = ds[var].sel(sel)
+            for qq in ds["quantile"].values:
+                add(name, qv.sel(quantile=qq), quantile=qq)
+        if "range_at_pd_credible_m" in ds:
+            add(
+                "range_at_pd_credible_m",
+                ds["range_at_pd_credible_m"].sel(sel),
+                quantile=1.0 - float(ds.attrs["credibility"]),
+            )
+        if "p_exceeds_required" in ds:
+            add(
+                "p_exceeds_required",
+                ds["p_exceeds_required"].sel(sel),
+                range_m=ds.attrs["required_range_m"],
+            )
+        if "p_detect" in ds:
+            for name, qq in (("p_detect", ""), ("p_detect_lo", a), ("p_detect_hi", 1.0 - a)):
+                vals = ds[name].sel(sel).values
+                for r, v in zip(ds.range_m.values, vals, strict=True):
+                    add(name, v, range_m=r, quantile=qq)
+    return rows
+
+
+def write_forecast(ds: xr.Dataset, path) -> Path:
+    """Write a forecast whole or not at all: ``.nc`` (netCDF via h5netcdf, the whole
+    Dataset) or ``.csv`` (:func:`forecast_table`). A temporary file, then rename."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".nc", ".csv"):
+        raise ForecastError(f"{path}: unknown output suffix {path.suffix!r} (use .csv or .nc)")
+    if suffix == ".csv":
+        from lrfcal.simulate import write_csv_atomic
+
+        write_csv_atomic(forecast_table(ds), path)
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine="h5netcdf")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -3,6 +3,7 @@ on import, and the Agg backend is used unless the caller picked another."""
 
 from __future__ import annotations
 
+import itertools
 import os
 import tempfile
 from pathlib import Path
@@ -24,34 +25,69 @@ __all__ = [
 ]
 
 
+def _sweep_dims(ds, var="max_range_quantiles", skip=("quantile",)):
+    return [d for d in ds[var].dims if d not in skip]
+
+
 def _sweep_dim(ds):
-    dims = [d for d in ds["max_range_quantiles"].dims if d != "quantile"]
+    dims = _sweep_dims(ds)
     return dims[0] if dims else None
 
 
+def _combos(ds, dims):
+    """[(label, selection)] for every combination of the values of ``dims``."""
+    if not dims:
+        return [("", {})]
+    out = []
+    for combo in itertools.product(*(ds[d].values for d in dims)):
+        sel = dict(zip(dims, combo, strict=True))
+        out.append((", ".join(f"{d} = {v:g}" for d, v in sel.items()), sel))
+    return out
+
+
 def plot_fan(ds, ax=None):
-    """Fan chart of R_max against the swept condition (probabilistic Voxtel Fig. 3)."""
+    """Fan chart of R_max against the swept condition (probabilistic Voxtel Fig. 3).
+
+    With no sweep (or a single swept value) it is a histogram of the draws; with two or
+    more swept fields, the first is the x axis and each combination of the others gets
+    its own fan."""
     fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(6, 4))
-    dim = _sweep_dim(ds)
-    if dim is None:
-        ax.hist(ds["max_range_m"].values / 1e3, bins=50, color="C0", alpha=0.7)
+    dims = _sweep_dims(ds)
+    if not dims or ds.sizes[dims[0]] < 2:
+        combos = _combos(ds, dims)
+        for i, (lab, sel) in enumerate(combos):
+            vals = ds["max_range_m"].sel(sel).values.ravel() / 1e3
+            ax.hist(vals[np.isfinite(vals)], bins=50, color=f"C{i}", alpha=0.6, label=lab or None)
         ax.set_xlabel("R_max [km]")
         ax.set_ylabel("draws")
+        ax.set_title("Maximum range, posterior predictive")
+        if len(combos) > 1:
+            ax.legend(fontsize=8)
         return fig
+    dim, rest = dims[0], dims[1:]
     x = ds[dim].values
-    draws = ds["max_range_m"].transpose(dim, "sample").values / 1e3
-    for lo, hi, alpha in ((0.05, 0.95, 0.25), (0.25, 0.75, 0.45)):
-        ax.fill_between(
+    combos = _combos(ds, rest)
+    for i, (lab, sel) in enumerate(combos):
+        draws = ds["max_range_m"].sel(sel).transpose(dim, "sample").values / 1e3
+        for lo, hi, alpha in ((0.05, 0.95, 0.25), (0.25, 0.75, 0.45)):
+            ax.fill_between(
+                x,
+                np.nanquantile(draws, lo, axis=1),
+                np.nanquantile(draws, hi, axis=1),
+                color=f"C{i}",
+                alpha=alpha,
+                lw=0,
+                label=f"{lo:.0%}–{hi:.0%}" if i == 0 else None,
+            )
+        ax.plot(
             x,
-            np.quantile(draws, lo, axis=1),
-            np.quantile(draws, hi, axis=1),
-            color="C0",
-            alpha=alpha,
-            lw=0,
-            label=f"{lo:.0%}–{hi:.0%}",
+            np.nanmedian(draws, axis=1),
+            color=f"C{i}",
+            lw=2,
+            label=f"median {lab}".strip(),
         )
-    ax.plot(x, np.median(draws, axis=1), color="C0", lw=2, label="median")
-    ax.set_xscale("log")
+    if np.all(x > 0):
+        ax.set_xscale("log")
     ax.set_xlabel(dim.replace("_", " "))
     ax.set_ylabel("R_max [km]")
     ax.set_title("Maximum range, posterior predictive")
@@ -61,18 +97,27 @@ def plot_fan(ds, ax=None):
 
 
 def plot_pd_bands(ds, ax=None, index=None):
-    """P_d against range: mean and credible band (one curve per swept condition)."""
+    """P_d against range: mean and credible band (one curve per swept condition).
+
+    ``index``: plot only these positions (ints) of the list of swept conditions."""
     fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(6, 4))
     r = ds.range_m.values / 1e3
-    dim = [d for d in ds.p_detect.dims if d != "range_m"]
-    sels = [{}] if not dim else [{dim[0]: v} for v in ds[dim[0]].values]
-    for i, sel in enumerate(sels):
-        lab = f"{dim[0]} = {list(sel.values())[0]:g}" if sel else "P_d"
+    combos = _combos(ds, _sweep_dims(ds, "p_detect", skip=("range_m",)))
+    if index is not None:
+        combos = [combos[i] for i in np.atleast_1d(index)]
+    for i, (lab, sel) in enumerate(combos):
         ax.fill_between(
-            r, ds.p_detect_lo.sel(sel), ds.p_detect_hi.sel(sel), color=f"C{i}", alpha=0.2, lw=0
+            r,
+            ds.p_detect_lo.sel(sel).values,
+            ds.p_detect_hi.sel(sel).values,
+            color=f"C{i}",
+            alpha=0.2,
+            lw=0,
         )
-        ax.plot(r, ds.p_detect.sel(sel), color=f"C{i}", label=lab)
-    ax.axhline(ds.attrs.get("p", 0.9), color="k", ls=":", lw=1)
+        ax.plot(r, ds.p_detect.sel(sel).values, color=f"C{i}", label=lab or "P_d")
+    p = float(ds.attrs.get("p", 0.9))
+    if 0.0 < p < 1.0:
+        ax.axhline(p, color="k", ls=":", lw=1)
     ax.set_xlabel("range [km]")
     ax.set_ylabel("P_d")
     ax.set_ylim(-0.02, 1.02)
@@ -85,8 +130,11 @@ def plot_pd_bands(ds, ax=None, index=None):
 def plot_budget(ds, ax=None):
     """Bar chart of the first-order uncertainty budget of log R_max."""
     fig, ax = (ax.figure, ax) if ax is not None else plt.subplots(figsize=(5, 3.5))
-    names = [str(x) for x in ds.parameter.values]
-    ax.bar(names, ds.budget_first_order.values, color="C2")
+    if "budget_first_order" in ds and ds.sizes.get("parameter", 0):
+        names = [str(x) for x in ds.parameter.values]
+        ax.bar(names, ds.budget_first_order.values, color="C2")
+    else:
+        ax.text(0.5, 0.5, "no uncertain parameters", ha="center", va="center")
     ax.set_ylabel("first-order Sobol index")
     ax.set_ylim(0, 1)
     ax.set_title("What drives the R_max uncertainty")
@@ -136,6 +184,8 @@ def plot_forecast_summary(ds):
     plot_fan(ds, axes[0])
     if "p_detect" in ds:
         plot_pd_bands(ds, axes[1])
+    else:
+        axes[1].set_axis_off()
     plot_budget(ds, axes[2])
     fig.tight_layout()
     return fig

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -20,7 +21,7 @@ import numpy as np
 from lrfcal.detection import detection_probability
 from lrfcal.effects.atmosphere import reported_range_factor
 from lrfcal.rmax import Status, max_range
-from lrfcal.scene import Scene, with_params
+from lrfcal.scene import Scene, SceneError, validate_override, with_params
 
 __all__ = ["simulate", "write_csv_atomic", "parse_conditions"]
 
@@ -32,13 +33,18 @@ def parse_conditions(text: str) -> list[tuple[str, float]]:
         if ":" not in item:
             raise ValueError(f"--conditions: expected name:extinction_per_km, got {item!r}")
         name, val = item.split(":", 1)
+        name = name.strip()
+        if not name:
+            raise ValueError(f"--conditions: {item!r}: empty condition name")
+        if any(name == n for n, _ in out):
+            raise ValueError(f"--conditions: {name}: given twice")
         try:
             v = float(val)
         except ValueError:
             raise ValueError(f"--conditions: {name}: not a number {val!r}") from None
-        if not v >= 0:
-            raise ValueError(f"--conditions: {name}: extinction must be >= 0, got {v}")
-        out.append((name.strip(), v))
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"--conditions: {name}: extinction must be finite and >= 0, got {v}")
+        out.append((name, v))
     return out
 
 
@@ -66,6 +72,9 @@ def simulate(
     """
     rng = np.random.default_rng(seed)
     truth = dict(truth or {})
+    where = f"{scene.config.source_path}: true value"
+    for key, val in truth.items():
+        validate_override(scene, key, val, where)
     base = with_params(scene, **truth) if truth else scene
     conds = conditions or [(None, None)]
     rows: list[dict] = []
@@ -74,7 +83,11 @@ def simulate(
         s = base if ext is None else with_params(base, alpha_per_km=ext)
         r = max_range(s)
         if int(r.status) not in (Status.SUCCESS,):
-            raise ValueError(f"true scene has no valid R_max ({Status(int(r.status)).message})")
+            cond = "" if name is None else f" (condition {name})"
+            raise SceneError(
+                f"{scene.config.source_path}: the true scene{cond} has no valid R_max "
+                f"({Status(int(r.status)).message})"
+            )
         rtrue = float(r.range_m) * (float(reported_range_factor(s)) if s.config.refraction else 1.0)
         if name is not None:
             alphas[name] = ext

@@ -196,35 +196,33 @@ def _parse_one(name: str, spec, where: str) -> Prior:
             args.append((a, float(v)))
     if spec:
         raise PriorError(f"{key}.{next(iter(spec))}: unknown argument for {family}")
-    kw = {
-        k: (
-            min(x for _, x in v)
-            if k in ("scale", "a", "b", "high")
-            else max(x for _, x in v)
-            if k == "low"
-            else 0.0
-        )
-        if isinstance(v, tuple)
-        else v
-        for k, v in args
-    }
-    for a in ("scale", "a", "b"):
-        if a in kw and kw[a] <= 0:
-            raise PriorError(f"{key}.{a}: must be positive, got {kw[a]:g}")
-    if "low" in kw and kw["low"] >= kw["high"]:
-        raise PriorError(f"{key}: low must be below high")
     lo, hi = SUPPORT[name]
-    if family in ("normal", "lognormal") and name in ("rho", "cos_phi"):
+    if family in ("normal", "lognormal", "halfnormal") and name in ("rho", "cos_phi"):
         raise PriorError(f"{key}: {name} lives in [0, 1]; use uniform, beta or truncnormal")
-    if "low" in kw and (kw["low"] < lo or kw["high"] > hi):
-        raise PriorError(f"{key}: support [{kw['low']:g}, {kw['high']:g}] leaves [{lo:g}, {hi:g}]")
-    if (
-        name in ("C", "rho", "cos_phi", "alpha_per_km")
-        and "low" in kw
-        and kw["low"] <= 0
-        and name != "alpha_per_km"
-    ):
-        raise PriorError(f"{key}.low: must be > 0 ({name} = 0 means no return)")
+    # Check the arguments of every group (a per-group table) one group at a time.
+    labels = [lab for _, v in args if isinstance(v, tuple) for lab, _ in v]
+    for lab in dict.fromkeys(labels) or [None]:
+        kw = {}
+        for k, v in args:
+            x = dict(v).get(lab) if isinstance(v, tuple) else v
+            if x is not None:
+                kw[k] = x
+        at = "" if lab is None else f" (group {lab!r})"
+        for a in ("scale", "a", "b"):
+            if a in kw and kw[a] <= 0:
+                raise PriorError(f"{key}.{a}: must be positive, got {kw[a]:g}{at}")
+        if "low" in kw and "high" in kw and kw["low"] >= kw["high"]:
+            raise PriorError(
+                f"{key}: low must be below high, got low = {kw['low']:g} >= "
+                f"high = {kw['high']:g}{at}"
+            )
+        if ("low" in kw and kw["low"] < lo) or ("high" in kw and kw["high"] > hi):
+            raise PriorError(
+                f"{key}: support [{kw.get('low', lo):g}, {kw.get('high', hi):g}] leaves "
+                f"[{lo:g}, {hi:g}]{at}"
+            )
+        if name in ("C", "rho", "cos_phi") and "low" in kw and kw["low"] <= 0:
+            raise PriorError(f"{key}.low: must be > 0 ({name} = 0 means no return){at}")
     if isinstance(pool_scale, bool) or not isinstance(pool_scale, (int, float)) or pool_scale <= 0:
         raise PriorError(f"{key}.pool_scale: expected a positive number")
     return Prior(name, family, tuple(args), per, pool, float(pool_scale))
@@ -245,9 +243,11 @@ def load_priors(path: str | Path) -> dict[str, Prior]:
     """Priors from a TOML file: a ``[priors]`` table, or the parameters at top level."""
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(path.read_bytes().decode("utf-8"))
     except OSError as e:
         raise PriorError(f"{path}: cannot read priors ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise PriorError(f"{path}: not valid TOML (not UTF-8 at byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise PriorError(f"{path}: not valid TOML ({e})") from None
     table = doc.get("priors", doc)
