@@ -70,6 +70,11 @@ class Spec:
     ellipse_method: str | None = None
     waist_mm: float | None = None
     jitter_mrad: float | None = None
+    threshold_factor: float | None = None  # N_f, for detection probability
+    fading: str | None = None  # "lognormal" | "gamma"
+    fading_param: float = 0.0  # σ_I² (lognormal) or M (gamma)
+    fading_nodes: int | None = None
+    bandwidth_MHz: float | None = None
 
     def doc(self) -> dict:
         tx = {
@@ -89,6 +94,16 @@ class Spec:
             "efficiency": self.eta_rx,
             "min_detectable_energy_J": self.th_J,
         }
+        if self.threshold_factor is not None:
+            rx["threshold_factor"] = self.threshold_factor
+        if self.bandwidth_MHz is not None:
+            rx["bandwidth_MHz"] = self.bandwidth_MHz
+        if self.fading is not None:
+            key = "scintillation_index" if self.fading == "lognormal" else "speckle_modes"
+            value = self.fading_param if self.fading == "lognormal" else int(self.fading_param)
+            rx["fading"] = {"model": self.fading, key: value}
+            if self.fading_nodes is not None:
+                rx["fading"]["nodes"] = self.fading_nodes
         tg: dict = {
             "shape": self.shape,
             "reflectance": self.rho,
@@ -134,6 +149,24 @@ KINDS = {
     "rectangle": ("rectangle", True, math.cos(math.radians(30.0)), (2.3, 1.2)),
 }
 BEAMS = ("gaussian", "flat_top")
+
+#: K §3 / Table 1's LRF and target in K's convention (hemispherical Ω, cos φ = 0.5 as a
+#: reflection factor), in pulse units (the gain is the same for power), N_f = 8.
+KRUAPECH = Spec(
+    shape="circle",
+    size=(1.15,),
+    rho=0.21,
+    cos_phi=0.5,
+    alpha_per_km=0.1,
+    theta_mrad=0.6,
+    aperture_mm=45.0,
+    eta_tx=0.85,
+    eta_rx=0.45,
+    tx_J=0.33e6,
+    th_J=30e-9,
+    radiometry="hemispherical",
+    threshold_factor=8.0,
+)
 
 
 def kind_spec(kind: str, beam: str = "gaussian", scale: float = 1.0, **kw) -> Spec:
@@ -218,7 +251,7 @@ def mp_fraction(spec: Spec, r):
 
 def mp_log_gain(spec: Spec, r):
     """log G(R) = log[C η_tx η_rx ρ cosφ (D²/c) T² F / R²], c = 4 (Lambertian) or 8."""
-    with mp.workdps(DPS):
+    with mp_precision():
         r = mp.mpf(r)
         d = mp.mpf(spec.aperture_mm) / 1000
         c = 4 if spec.radiometry == "lambertian" else 8
@@ -238,11 +271,11 @@ def mp_log_gain(spec: Spec, r):
 
 def mp_log_required(spec: Spec):
     """log(S_th/S_tx)."""
-    with mp.workdps(DPS):
+    with mp_precision():
         return mp.log(mp.mpf(spec.th_J) / mp.mpf(spec.tx_J))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
     """R [m, mpf] with mp_log_gain(R) = log(S_th/S_tx) + log_offset, by mpmath.findroot.
 
@@ -250,7 +283,7 @@ def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
     (G is strictly decreasing) and found by Anderson's bracketing method; with one,
     by the secant method from it (the result is checked the same way: findroot verifies
     |h| at the answer and raises otherwise)."""
-    with mp.workdps(DPS):
+    with mp_precision():
         target = mp_log_required(spec) + mp.mpf(log_offset)
 
         def h(u):
@@ -273,11 +306,16 @@ def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
         return mp.exp(u)
 
 
+def mp_precision():
+    """mp.workdps(DPS), never lowering a precision already raised (mp.diff raises it)."""
+    return mp.workdps(max(DPS, mp.mp.dps))
+
+
 def rel_err(got, ref) -> float:
     """max |got/ref - 1| (ref may be mpf or a list of them), evaluated in mpmath."""
     got = np.atleast_1d(np.asarray(got, dtype=np.float64))
     ref = ref if isinstance(ref, list | tuple | np.ndarray) else [ref]
-    with mp.workdps(DPS):
+    with mp_precision():
         return max(float(abs(mp.mpf(float(g)) / mp.mpf(r) - 1)) for g, r in zip(got, ref))
 
 
@@ -298,6 +336,8 @@ def jit(fun, **kw):
 log_gain_jit = jit(lrfcal.log_gain)
 log_fraction_jit = jit(log_fraction_on_target)
 max_range_jit = jit(lrfcal.max_range)
+#: dR_max/d(every parameter): a Scene of gradients, one compile per scene structure.
+max_range_grad_jit = jit(jax.grad(lambda s: lrfcal.max_range(s).range_m))
 
 
 def tangent(scene: Scene, key: str) -> Scene:
@@ -331,6 +371,15 @@ def test_kruapech_table1_p_detector(kruapech):
     """K Table 1, P_detector before correction (C = 1) by K(21), to its 4 printed figures."""
     got = np.asarray(lrfcal.received_signal(kruapech, 1e3 * np.asarray(K_RANGES_KM)))
     for p, printed in zip(got, K_P_DETECTOR_W):
+        assert float(f"{p:.3e}") == printed
+
+
+def test_mpmath_model_reproduces_table1():
+    """The independent mpmath model (used as the reference everywhere) also gives K
+    Table 1's P_detector = S_tx·G(R) to its 4 printed figures."""
+    for r_km, printed in zip(K_RANGES_KM, K_P_DETECTOR_W):
+        with mp.workdps(DPS):
+            p = float(mp.mpf(KRUAPECH.tx_J) * mp.exp(mp_log_gain(KRUAPECH, 1e3 * r_km)))
         assert float(f"{p:.3e}") == printed
 
 

@@ -19,8 +19,6 @@ from conftest import MODELS
 from test_link import (
     BEAMS,
     DPS,
-    half_axes,
-    jit,
     K_C,
     K_C_LAST_DIGIT,
     K_MIN_POWER_W,
@@ -28,7 +26,10 @@ from test_link import (
     K_RANGES_KM,
     KINDS,
     crossover_m,
+    half_axes,
+    jit,
     kind_spec,
+    max_range_grad_jit,
     max_range_jit,
     mp_log_gain,
     mp_root,
@@ -39,9 +40,6 @@ import lrfcal
 from lrfcal import Status
 
 jax.config.update("jax_enable_x64", True)
-
-#: dR_max/d(every parameter), one compile per scene structure.
-max_range_grad_jit = jit(jax.grad(lambda s: lrfcal.max_range(s).range_m))
 
 
 def scene_at(kind: str, beam: str, alpha_per_km: float, r_star: float, k: float | None):

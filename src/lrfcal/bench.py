@@ -136,9 +136,7 @@ def _print_table(knob: str, title: str, columns: Sequence[tuple[str, str, str]],
     and the widest cell.
     """
     cells = [[_fmt(r.get(k), spec) for k, _, spec in columns] for r in rows]
-    widths = [
-        max([len(h)] + [len(c[i]) for c in cells]) for i, (_, h, _) in enumerate(columns)
-    ]
+    widths = [max([len(h)] + [len(c[i]) for c in cells]) for i, (_, h, _) in enumerate(columns)]
     print(f"\n== [{knob}] {title}")
     print("  ".join(h.rjust(w) for (_, h, _), w in zip(columns, widths)))
     print("  ".join("-" * w for w in widths))
@@ -176,6 +174,12 @@ def _pareto(
             ax.annotate(lab, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    # Plain tick labels: the default log formatter's mathtext costs seconds on first use.
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        axis.set_minor_formatter(NullFormatter())
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel + (f" (0 drawn at {floor:g})" if floored else ""))
     ax.set_title(title, fontsize=10)
@@ -188,7 +192,9 @@ def _save_fig(fig, out: Path, knob: str) -> Path:
     import matplotlib.pyplot as plt
 
     try:
-        return _atomic_write(out / f"{knob}_pareto.png", lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+        return _atomic_write(
+            out / f"{knob}_pareto.png", lambda tmp: fig.savefig(tmp, dpi=120, format="png")
+        )
     finally:
         plt.close(fig)
 
@@ -221,9 +227,8 @@ def _floats(scene) -> dict[str, float]:
 # --------------------------------------------------------------------------------------
 def _np_log_gain_kruapech(p: dict, r: np.ndarray) -> np.ndarray:
     """K(21): G = C η_t η_r ρ cosφ (D²/8R²) (1 - exp(-2r_t²/(θR)²)) exp(-2σR)."""
-    a = (
-        np.log(p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * p["cos_phi"])
-        + np.log(p["aperture_m"] ** 2 / 8.0)
+    a = np.log(p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * p["cos_phi"]) + np.log(
+        p["aperture_m"] ** 2 / 8.0
     )
     x = 2.0 * p["radius_m"] ** 2 / (p["divergence_rad"] * r) ** 2
     return a - 2.0 * np.log(r) + np.log(-np.expm1(-x)) - 2.0 * p["extinction_per_m"] * r
@@ -317,7 +322,7 @@ def bench_forward(ctx: _Ctx) -> None:
         scene = lrfcal.load_scene(_repo_file(f"models/{name}.toml"))
         p = _floats(scene)
         t_jax = _median_time(lambda s=scene: log_gain(s, rj), reps)
-        t_np = _median_time(lambda p=p: np_fn(p, r), reps)
+        t_np = _median_time(lambda p=p, f=np_fn: f(p, r), reps)
         err = float(np.max(np.abs(np.asarray(log_gain(scene, rj)) - np_fn(p, r))))
         rows.append(
             {
@@ -369,7 +374,7 @@ def bench_root(ctx: _Ctx) -> None:
     n = 2000 if ctx.quick else 10_000
     n_brentq = 200
     n_mp = 50
-    reps = 5
+    reps = 15
     rng = np.random.default_rng(20240611)
     c = 10.0 ** rng.uniform(-2.0, 0.0, n)
     rho = rng.uniform(0.05, 0.6, n)
@@ -399,7 +404,9 @@ def bench_root(ctx: _Ctx) -> None:
         errs = []
         for i in range(n_mp):
             ai, si = mp.mpf(float(a[i])), mp.mpf(float(sigma[i]))
-            u_mp = mp.findroot(lambda u, ai=ai, si=si: root.h_mp(u, ai, si), mp.mpf(float(u_ref[i])))
+            u_mp = mp.findroot(
+                lambda u, ai=ai, si=si: root.h_mp(u, ai, si), mp.mpf(float(u_ref[i]))
+            )
             errs.append(abs(float(mp.exp(u_mp)) - r_ref[i]) / float(mp.exp(u_mp)))
         mp_err = max(errs)
     except ImportError:
@@ -511,8 +518,8 @@ def bench_root(ctx: _Ctx) -> None:
         "newton_steps",
         f"lrfcal.max_range on {n} random Kruapech scenes (C, rho, alpha, cos_phi varied; "
         f"jitted; median of {reps}); error = max |R - R_ref|/R_ref, R_ref = brentq "
-        f"(xtol 1e-14, rtol 8.9e-16 = scipy's floor) on all scenes, itself checked against mpmath (dps 30) "
-        f"on {n_mp}",
+        f"(xtol 1e-14, rtol 8.9e-16 = scipy's floor) on all scenes, itself checked "
+        f"against mpmath (dps 30) on {n_mp}",
         [
             ("method", "method", "s"),
             ("dtype", "dtype", "s"),
@@ -618,9 +625,9 @@ def bench_ellipse(ctx: _Ctx) -> None:
     s0 = make("quadrature", 16)
     p = _floats(s0)
     a_ax, b_ax = p["radius_m"], p["radius_m"] * p["cos_phi"]
-    const = np.log(
-        p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * p["cos_phi"]
-    ) + np.log(p["aperture_m"] ** 2 / 8.0)
+    const = np.log(p["C"] * p["eta_tx"] * p["eta_rx"] * p["reflectance"] * p["cos_phi"]) + np.log(
+        p["aperture_m"] ** 2 / 8.0
+    )
     sig = p["extinction_per_m"]
 
     def ref_log_gain(rr):
@@ -710,7 +717,7 @@ def bench_fading(ctx: _Ctx) -> None:
     import lrfcal
 
     n = 50_000 if ctx.quick else 200_000
-    reps = 5
+    reps = 7
     doc0 = tomllib.loads(_repo_file("models/vehicle_side.toml").read_text(encoding="utf-8"))
     base = lrfcal.parse_scene(doc0, "models/vehicle_side.toml")
     r_max = float(lrfcal.max_range(base).range_m)
@@ -733,7 +740,7 @@ def bench_fading(ctx: _Ctx) -> None:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             p_ref = np.asarray(pd(ref, r))
-            r90_ref = float(r90(ref))
+            r90_ref = float("nan") if ctx.quick else float(r90(ref))
         if caught:
             msgs = sorted({str(w.message) for w in caught})
             ctx.notes.append(
@@ -756,7 +763,9 @@ def bench_fading(ctx: _Ctx) -> None:
                     "seconds": t,
                     "ns_per_eval": 1e9 * t / n,
                     "max_abs_dPd": float(np.max(np.abs(np.asarray(pd(s, r)) - p_ref))),
-                    "r90_rel_err": abs(float(r90(s)) - r90_ref) / r90_ref,
+                    "r90_rel_err": (
+                        float("nan") if ctx.quick else abs(float(r90(s)) - r90_ref) / r90_ref
+                    ),
                 }
             )
         sub.append(
@@ -767,7 +776,7 @@ def bench_fading(ctx: _Ctx) -> None:
                 "seconds": t_ref,
                 "ns_per_eval": 1e9 * t_ref / n,
                 "max_abs_dPd": 0.0,
-                "r90_rel_err": 0.0,
+                "r90_rel_err": float("nan") if ctx.quick else 0.0,
             }
         )
         for row in sub:
@@ -782,8 +791,9 @@ def bench_fading(ctx: _Ctx) -> None:
     _print_table(
         "fading_nodes",
         f"detection_probability of models/vehicle_side.toml on {n:.0e} ranges "
-        f"({0.3 * r_max:.0f}-{2 * r_max:.0f} m); error vs 128 nodes: max |ΔP_d| and the "
-        "rel. error of R at P_d = 0.9; time ratio vs the default 16 nodes",
+        f"({0.3 * r_max:.0f}-{2 * r_max:.0f} m; median of {reps}); error vs 128 nodes: "
+        "max |ΔP_d| and the rel. error of R at P_d = 0.9 (full mode only: each node count "
+        "compiles the nested solver); time ratio vs the default 16 nodes",
         [
             ("fading", "fading", "s"),
             ("nodes", "nodes", ""),
@@ -809,15 +819,35 @@ def bench_fading(ctx: _Ctx) -> None:
 _QUANTILES = (0.05, 0.5, 0.95)
 
 
-def _posterior_columns(dt) -> dict[str, np.ndarray]:
-    """Flat draws of log_identified and alpha_per_km per condition from a DataTree."""
+_REPORTED = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs", "log_identified")
+
+
+def _dt_draws(dt) -> dict[str, np.ndarray]:
+    """The posterior group of a DataTree as {name: array (chain, draw, ...)}."""
     post = dt["posterior"].to_dataset()
-    out = {"log_identified": post["log_identified"].values.reshape(-1)}
-    al = post["alpha_per_km"]
-    dim = [d for d in al.dims if d not in ("chain", "draw")][0]
-    for i, lab in enumerate(al.coords[dim].values):
-        out[f"alpha_per_km[{lab}]"] = al.isel({dim: i}).values.reshape(-1)
+    return {k: np.asarray(post[k].values) for k in post.data_vars}
+
+
+def _posterior_columns(draws: dict, labels: Sequence[str]) -> dict[str, np.ndarray]:
+    """Flat draws of log_identified and alpha_per_km per condition."""
+    out = {"log_identified": np.asarray(draws["log_identified"]).reshape(-1)}
+    al = np.asarray(draws["alpha_per_km"])
+    for i, lab in enumerate(labels):
+        out[f"alpha_per_km[{lab}]"] = al[..., i].reshape(-1)
     return out
+
+
+def _min_bulk_ess(draws: dict) -> float:
+    """Min rank-normalised bulk ESS (arviz) over the reported sites, as the gate uses."""
+    import arviz as az
+
+    vals = []
+    for k in _REPORTED:
+        if k in draws:
+            x = np.asarray(draws[k])
+            x = x.reshape(x.shape[:2] + (-1,))
+            vals.append(float(np.nanmin(az.ess(x, method="bulk"))))
+    return min(vals)
 
 
 def _quantile_shift(cols: dict, ref: dict) -> dict[str, float]:
@@ -902,83 +932,156 @@ class _NumpyPosterior:
             return -np.inf
 
 
+def _kw_text(kw: dict) -> str:
+    return ", ".join(f"{k}={v!r}" for k, v in kw.items() if k != "progress")
+
+
 def bench_sampler(ctx: _Ctx) -> None:
     import emcee
+    import jax
+    from numpyro.infer import MCMC, NUTS, init_to_median
 
     import lrfcal
     from lrfcal.data import load_observations
     from lrfcal.inference.calibrate import calibrate
+    from lrfcal.inference.model import build_problem, model
     from lrfcal.inference.priors import load_priors
+    from lrfcal.inference.samplers import run_emcee, run_map, run_nuts
 
     quick = ctx.quick
     chains, draws, warmup = (2, 300, 300) if quick else (4, 1000, 500)
-    e_warm, e_draws = (300, 700) if quick else (500, 2000)
+    e_warm, e_draws = (200, 400) if quick else (500, 2000)
     base_steps = 40 if quick else 600
     scene = lrfcal.load_scene(_repo_file("models/kruapech2010.toml"))
     obs = load_observations(_repo_file("data/ref_a_kruapech_visibility.csv"))
     priors = load_priors(_repo_file("models/kruapech2010_priors.toml"))
+    labels = [str(x) for x in obs.groups["condition"][1]]
 
-    def run(**kw):
+    def via_calibrate(**kw) -> dict:
+        """calibrate(): the whole user-visible call, DataTree included."""
         t0 = time.perf_counter()
         dt = calibrate(scene, obs, priors, progress=False, **kw)
         wall = time.perf_counter() - t0
+        print(f"  calibrate({_kw_text(kw)}): {wall:.1f} s", flush=True)
         checks = json.loads(dt.attrs["gate"])["checks"]
-        return dt, wall, checks
+        info = {
+            "draws": _dt_draws(dt),
+            "wall": wall,
+            "secs": float(dt.attrs["sampling_seconds"]),
+            "div": checks.get("divergences", "-"),
+            "gate": json.loads(dt.attrs["gate"])["passed"],
+            "leapfrog": (
+                float(dt["sample_stats"]["n_steps"].mean())
+                if "sample_stats" in dt.children and "n_steps" in dt["sample_stats"].data_vars
+                else float("nan")
+            ),
+            "api": "calibrate",
+            "dt": dt,
+        }
+        if "emcee_ess" in dt.attrs:
+            info["ess"] = float(np.min(json.loads(dt.attrs["emcee_ess"])))
+            info["tau"] = np.asarray(json.loads(dt.attrs["emcee_autocorr_time"]))
+            info["walkers"] = int(json.loads(dt.attrs["sampler_settings"])["walkers"])
+        return info
 
-    nuts_kw = dict(sampler="nuts", chains=chains, draws=draws, warmup=warmup)
-    dt_cold, wall_cold, ck_cold = run(seed=0, **nuts_kw)
-    ctx.posterior = dt_cold
-    dt_warm, wall_warm, ck_warm = run(seed=1, **nuts_kw)
-    dt_em, wall_em, ck_em = run(sampler="emcee", draws=e_draws, warmup=e_warm, seed=0)
-    dt_map, wall_map, _ = run(sampler="map", seed=0)
-    dt_sig, wall_sig, ck_sig = run(seed=0, likelihood="signal", **nuts_kw)
-    if quick:
-        dt_ref, wall_ref, ck_ref, ref_label = dt_cold, wall_cold, ck_cold, "main run (quick)"
-    else:
-        dt_ref, wall_ref, ck_ref = run(
-            sampler="nuts", chains=4, draws=4000, warmup=1000, seed=2
+    def direct(sampler: str, likelihood: str = "range", **kw) -> dict:
+        """The sampler alone on the same Problem (no DataTree), to keep --quick short."""
+        t0 = time.perf_counter()
+        problem = build_problem(scene, obs, priors, likelihood=likelihood)
+        fn = {"nuts": run_nuts, "emcee": run_emcee, "map": run_map}[sampler]
+        res = fn(problem, **kw)
+        wall = time.perf_counter() - t0
+        print(f"  run_{sampler}({_kw_text(kw)}, {likelihood=}): {wall:.1f} s", flush=True)
+        info = {"draws": res.draws, "wall": wall, "secs": res.seconds, "api": f"run_{sampler}"}
+        info["div"] = int(res.stats["diverging"].sum()) if "diverging" in res.stats else "-"
+        info["gate"] = "-"
+        n_steps = res.stats.get("n_steps")
+        info["leapfrog"] = float(np.mean(n_steps)) if n_steps is not None else float("nan")
+        if sampler == "emcee":
+            info["ess"] = float(np.min(res.extra["ess_autocorr"]))
+            info["tau"] = np.asarray(res.extra["autocorr_time"])
+            info["walkers"] = int(res.settings["walkers"])
+        return info
+
+    nuts_kw = dict(chains=chains, draws=draws, warmup=warmup)
+    runs: dict[str, dict] = {}
+    runs["cold"] = via_calibrate(sampler="nuts", seed=0, **nuts_kw)
+    ctx.posterior = runs["cold"]["dt"]
+    runs["warm"] = via_calibrate(sampler="nuts", seed=1, **nuts_kw)
+
+    if not quick:
+        # Steady state: the same numpyro MCMC object run twice; the second run reuses
+        # the compiled sampler, so wall - steady is what compilation costs per call.
+        problem = build_problem(scene, obs, priors)
+        mcmc = MCMC(
+            NUTS(
+                functools.partial(model, problem),
+                dense_mass=True,
+                target_accept_prob=0.9,
+                init_strategy=init_to_median,
+            ),
+            num_warmup=warmup,
+            num_samples=draws,
+            num_chains=chains,
+            chain_method="parallel" if jax.local_device_count() >= chains else "vectorized",
+            progress_bar=False,
         )
-        ref_label = "4 x 4000 draws, 1000 warmup"
-    ref_cols = _posterior_columns(dt_ref)
+        t0 = time.perf_counter()
+        mcmc.run(jax.random.PRNGKey(20), extra_fields=("diverging", "num_steps"))
+        jax.block_until_ready(mcmc.get_samples())
+        t_first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        mcmc.run(jax.random.PRNGKey(21), extra_fields=("diverging", "num_steps"))
+        smp = mcmc.get_samples(group_by_chain=True)
+        jax.block_until_ready(smp)
+        t_steady = time.perf_counter() - t0
+        ex = mcmc.get_extra_fields()
+        runs["steady"] = {
+            "draws": {k: np.asarray(v) for k, v in smp.items()},
+            "wall": t_steady,
+            "secs": t_steady,
+            "div": int(np.asarray(ex["diverging"]).sum()),
+            "leapfrog": float(np.mean(np.asarray(ex["num_steps"]))),
+            "gate": "-",
+            "api": f"MCMC.run 2nd (1st {t_first:.1f} s)",
+        }
+    if quick:
+        runs["emcee"] = direct("emcee", warmup=e_warm, draws=e_draws, seed=0, progress=False)
+        runs["map"] = direct("map", seed=0, laplace_draws=1000)
+        runs["signal"] = direct("nuts", "signal", seed=0, progress=False, **nuts_kw)
+        runs["ref"], ref_label = runs["cold"], "the nuts cold run itself (quick)"
+    else:
+        runs["emcee"] = via_calibrate(sampler="emcee", draws=e_draws, warmup=e_warm, seed=0)
+        runs["map"] = via_calibrate(sampler="map", seed=0)
+        runs["signal"] = via_calibrate(sampler="nuts", likelihood="signal", seed=0, **nuts_kw)
+        runs["ref"] = via_calibrate(sampler="nuts", chains=4, draws=4000, warmup=1000, seed=2)
+        ref_label = "nuts 4x4000+1000w, seed 2"
+    ref_cols = _posterior_columns(runs["ref"]["draws"], labels)
 
     # Baseline: plain emcee + NumPy + brentq, same walkers and moves as lrfcal's emcee.
-    settings = json.loads(dt_em.attrs["sampler_settings"])
-    walkers = int(settings["walkers"])
-    tau_jit = np.asarray(json.loads(dt_em.attrs["emcee_autocorr_time"]))
-    labels = [str(x) for x in dt_cold["posterior"]["alpha_per_km"].coords["condition"].values]
+    walkers = runs["emcee"]["walkers"]
+    tau_jit = runs["emcee"]["tau"]
     alpha_loc = dict(dict(priors["alpha_per_km"].args)["loc"])
     npost = _NumpyPosterior(scene, obs, labels, alpha_loc)
-    post = dt_cold["posterior"].to_dataset()
-    flat = {k: post[k].values.reshape(-1, *post[k].shape[2:]) for k in post.data_vars}
+    flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in runs["cold"]["draws"].items()}
     pick = np.random.default_rng(3).choice(flat["C"].shape[0], walkers, replace=False)
-    p0 = np.array(
-        [
-            npost.unconstrain(
-                flat["C"][i], flat["rho"][i], flat["cos_phi"][i], flat["alpha_per_km"][i],
-                flat["sigma_obs"][i],
-            )
-            for i in pick
-        ]
-    )
-    # accuracy check: the NumPy log-likelihood against lrfcal's at the same draws
-    ll = dt_cold["log_likelihood"]["max_range_m"].values.reshape(-1, obs.n)
-    ll_err = max(
-        float(
-            np.max(
-                np.abs(
-                    npost.log_lik_rows(
-                        flat["C"][i], flat["rho"][i], flat["cos_phi"][i],
-                        flat["alpha_per_km"][i], flat["sigma_obs"][i],
-                    )
-                    - ll[i]
-                )
-            )
+
+    def theta(i):
+        return (
+            flat["C"][i],
+            flat["rho"][i],
+            flat["cos_phi"][i],
+            flat["alpha_per_km"][i],
+            flat["sigma_obs"][i],
         )
-        for i in pick[:10]
-    )
+
+    p0 = np.array([npost.unconstrain(*theta(i)) for i in pick])
+    # accuracy check: the NumPy log-likelihood against lrfcal's at the same draws
+    ll = runs["cold"]["dt"]["log_likelihood"]["max_range_m"].values.reshape(-1, obs.n)
+    ll_err = max(float(np.max(np.abs(npost.log_lik_rows(*theta(i)) - ll[i]))) for i in pick[:10])
     sampler = emcee.EnsembleSampler(
         walkers,
-        7,
+        p0.shape[1],
         npost,
         moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
     )
@@ -988,33 +1091,31 @@ def bench_sampler(ctx: _Ctx) -> None:
     t_base = time.perf_counter() - t0
     steps_per_s = base_steps / t_base
     if quick:
-        tau_base, tau_src = float(np.max(tau_jit)), "lrfcal emcee run (same walkers, moves)"
+        tau_base, tau_src = float(np.max(tau_jit)), "lrfcal emcee (same walkers, moves)"
     else:
         tau_own = sampler.get_autocorr_time(discard=base_steps // 3, quiet=True, tol=0)
         tau_base = max(float(np.max(tau_own)), float(np.max(tau_jit)))
         tau_src = "max of its own and lrfcal emcee's"
     ess_per_s_base = steps_per_s * walkers / tau_base
-    chain = sampler.get_chain(discard=base_steps // 3, flat=True)
-    base_cols: dict[str, np.ndarray] = {}
-    cons = [npost.constrain(x) for x in chain]
-    base_cols["log_identified"] = np.array([math.log(c[0] * c[1] * c[2]) for c in cons])
+    cons = [npost.constrain(x) for x in sampler.get_chain(discard=base_steps // 3, flat=True)]
+    base_cols = {"log_identified": np.array([math.log(c[0] * c[1] * c[2]) for c in cons])}
     for j, lab in enumerate(labels):
         base_cols[f"alpha_per_km[{lab}]"] = np.array([c[3][j] for c in cons])
 
-    def row(name, dt, wall, ck, *, ess=None, ess_kind="bulk"):
-        secs = float(dt.attrs["sampling_seconds"])
-        e = ck.get("ess_bulk_min", float("nan")) if ess is None else ess
-        sh = _quantile_shift(_posterior_columns(dt), ref_cols)
+    def row(name: str, info: dict, ess: float | None = None) -> dict:
+        e = _min_bulk_ess(info["draws"]) if ess is None else ess
+        sh = _quantile_shift(_posterior_columns(info["draws"], labels), ref_cols)
         return {
             "run": name,
-            "wall_s": wall,
-            "sampler_s": secs,
+            "api": info["api"],
+            "wall_s": info["wall"],
+            "sampler_s": info["secs"],
             "min_ess": e,
-            "ess_kind": ess_kind,
-            "divergences": ck.get("divergences", "-"),
-            "ess_per_s_sampler": e / secs,
-            "ess_per_s_wall": e / wall,
-            "gate_passed": json.loads(dt.attrs["gate"])["passed"],
+            "divergences": info["div"],
+            "leapfrog_per_iter": info["leapfrog"],
+            "ess_per_s_sampler": e / info["secs"],
+            "ess_per_s_wall": e / info["wall"],
+            "gate_passed": info["gate"],
             "max_shift_q05": _max_shift(sh, 0.05),
             "max_shift_q50": _max_shift(sh, 0.5),
             "max_shift_q95": _max_shift(sh, 0.95),
@@ -1023,28 +1124,24 @@ def bench_sampler(ctx: _Ctx) -> None:
 
     size = f"{chains}x{draws}+{warmup}w"
     rows = [
-        row(f"nuts cold {size} (seed 0)", dt_cold, wall_cold, ck_cold),
-        row(f"nuts warm {size} (seed 1)", dt_warm, wall_warm, ck_warm),
-        row(
-            f"emcee (jit) {walkers}w x {e_draws}+{e_warm}",
-            dt_em,
-            wall_em,
-            ck_em,
-            ess=float(np.min(json.loads(dt_em.attrs["emcee_ess"]))),
-            ess_kind="autocorr",
-        ),
+        row(f"nuts cold {size} s0", runs["cold"]),
+        row(f"nuts warm {size} s1", runs["warm"]),
     ]
-    map_row = row("map + laplace (1000 draws)", dt_map, wall_map, {})
-    map_row.update(min_ess=float("nan"), ess_per_s_sampler=float("nan"), ess_per_s_wall=float("nan"))
+    if "steady" in runs:
+        rows.append(row(f"nuts steady {size}", runs["steady"]))
+    rows += [
+        row(f"emcee {walkers}w x {e_draws}+{e_warm}", runs["emcee"], ess=runs["emcee"]["ess"]),
+    ]
+    map_row = row("map + laplace 1000", runs["map"], ess=float("nan"))
     rows.append(map_row)
     bsh = _quantile_shift(base_cols, ref_cols)
     rows.append(
         {
-            "run": f"baseline emcee+numpy+brentq {walkers}w x {base_steps}",
+            "run": f"baseline {walkers}w x {base_steps}",
+            "api": "emcee+numpy+brentq",
             "wall_s": t_base,
             "sampler_s": t_base,
             "min_ess": base_steps * walkers / tau_base,
-            "ess_kind": f"tau={tau_base:.1f} ({tau_src})",
             "divergences": "-",
             "ess_per_s_sampler": ess_per_s_base,
             "ess_per_s_wall": ess_per_s_base,
@@ -1052,6 +1149,8 @@ def bench_sampler(ctx: _Ctx) -> None:
             "max_shift_q05": _max_shift(bsh, 0.05),
             "max_shift_q50": _max_shift(bsh, 0.5),
             "max_shift_q95": _max_shift(bsh, 0.95),
+            "tau": tau_base,
+            "tau_source": tau_src,
             "steps_per_s": steps_per_s,
             "brentq_per_s": steps_per_s * walkers * obs.n,
             "max_abs_dloglik_vs_lrfcal": ll_err,
@@ -1064,19 +1163,21 @@ def bench_sampler(ctx: _Ctx) -> None:
     ctx.csv("sampler", rows)
     _print_table(
         "sampler",
-        f"reference problem (a), calibrate(): wall = whole call (compile, MAP init, "
-        f"sampling, DataTree), sampler = sampling_seconds; ESS = min bulk ESS (emcee: "
-        f"autocorrelation ESS); accuracy = max over log_identified and alpha_per_km of "
-        f"|Δquantile|/sd vs reference ({ref_label})",
+        "reference problem (a): wall = the whole call (compile, MAP init, sampling, and "
+        "for calibrate the DataTree); sampler = the sampler's own seconds; ESS = min bulk "
+        "ESS (emcee: autocorrelation ESS; baseline: steps x walkers / tau); accuracy = max "
+        f"over log_identified, alpha_per_km of |Δquantile|/sd vs {ref_label}",
         [
             ("run", "run", "s"),
+            ("api", "api", "s"),
             ("wall_s", "wall s", ".1f"),
             ("sampler_s", "sampler s", ".1f"),
             ("min_ess", "min ESS", ".0f"),
             ("divergences", "div", ""),
+            ("leapfrog_per_iter", "leapfrog", ".1f"),
             ("ess_per_s_sampler", "ESS/s", ".1f"),
-            ("x_baseline_ess_per_s", "x base", ".1f"),
-            ("x_baseline_ess_per_s_wall", "x base(wall)", ".1f"),
+            ("x_baseline_ess_per_s", "x base", ".2f"),
+            ("x_baseline_ess_per_s_wall", "x base(wall)", ".2f"),
             ("max_shift_q05", "dq05/sd", ".3f"),
             ("max_shift_q50", "dq50/sd", ".3f"),
             ("max_shift_q95", "dq95/sd", ".3f"),
@@ -1084,41 +1185,40 @@ def bench_sampler(ctx: _Ctx) -> None:
         rows,
     )
     warm = rows[1]
+    steady = f"; steady state {rows[2]['x_baseline_ess_per_s']:.2f}x" if "steady" in runs else ""
     print(
-        f"NUTS (warm) ESS/s over the baseline: {warm['x_baseline_ess_per_s']:.1f}x on sampler "
-        f"time, {warm['x_baseline_ess_per_s_wall']:.1f}x on wall time (target >= 20x: "
-        f"{'met' if warm['x_baseline_ess_per_s'] >= 20 else 'NOT met'}). Baseline: "
-        f"{steps_per_s:.2f} steps/s = {steps_per_s * walkers * obs.n:.0f} brentq/s, tau "
+        f"NUTS ESS/s over the baseline: warm calibrate() {warm['x_baseline_ess_per_s']:.2f}x "
+        f"(sampler time), {warm['x_baseline_ess_per_s_wall']:.2f}x (wall){steady} "
+        f"(target >= 20x: {'met' if warm['x_baseline_ess_per_s'] >= 20 else 'NOT met'}). "
+        "Baseline: "
+        f"{steps_per_s:.1f} steps/s = {steps_per_s * walkers * obs.n:.0f} brentq/s, tau "
         f"{tau_base:.1f} from {tau_src}; its log-likelihood matches lrfcal's to "
         f"{ll_err:.1e}; {npost.failures} bracket failures."
     )
     if quick:
         print(
-            "(quick: the baseline ran only a few steps from posterior draws, so its "
-            "quantile shifts are noisy; the reference is the main NUTS run itself)"
+            "(quick: emcee, map and signal call the samplers directly (no DataTree); the "
+            "baseline ran a few steps from posterior draws, so its shifts are noisy)"
         )
 
     # The likelihood knob.
     lrows = []
-    for name, dt, wall, ck in (
-        ("range (exact root solve)", dt_cold, wall_cold, ck_cold),
-        ("signal (linearised)", dt_sig, wall_sig, ck_sig),
-    ):
-        r = row(name, dt, wall, ck)
+    for name, key in (("range (root solve)", "cold"), ("signal (linearised)", "signal")):
+        r = row(name, runs[key])
         lrows.append({"likelihood": r.pop("run"), **r})
     if not quick:
-        r = row("range reference", dt_ref, wall_ref, ck_ref)
-        lrows.append({"likelihood": r.pop("run") + f" ({ref_label})", **r})
+        r = row(f"range reference ({ref_label})", runs["ref"])
+        lrows.append({"likelihood": r.pop("run"), **r})
     for r in lrows:
         r["x_time_range"] = r["sampler_s"] / lrows[0]["sampler_s"]
     ctx.csv("likelihood", lrows)
     _print_table(
         "likelihood",
         f"NUTS {size}, seed 0: range vs signal likelihood; shift = |Δquantile|/sd (max "
-        f"over log_identified and alpha_per_km per condition) vs the range-likelihood "
-        f"reference ({ref_label})",
+        f"over log_identified and alpha_per_km per condition) vs {ref_label}",
         [
             ("likelihood", "likelihood", "s"),
+            ("api", "api", "s"),
             ("wall_s", "wall s", ".1f"),
             ("sampler_s", "sampler s", ".1f"),
             ("x_time_range", "x time", ".2f"),
@@ -1130,11 +1230,10 @@ def bench_sampler(ctx: _Ctx) -> None:
         ],
         lrows,
     )
-    # MC noise floor of a quantile shift: sd of a quantile ~ sqrt(q(1-q)/ESS)/pdf.
-    ess_min = ck_cold.get("ess_bulk_min", float("nan"))
+    ess_min = rows[0]["min_ess"]
     print(
-        f"(MC noise of a median in sd units with ESS {ess_min:.0f}: ~{1.25 / math.sqrt(ess_min):.3f};"
-        " shifts below about twice that are indistinguishable from noise)"
+        f"(MC sd of a median, in posterior sd, at ESS {ess_min:.0f}: about "
+        f"{1.25 / math.sqrt(ess_min):.3f}; a shift between two runs below ~3x that is noise)"
     )
 
 
@@ -1195,7 +1294,10 @@ def bench_draws(ctx: _Ctx) -> None:
                 "ms": 1e3 * t,
                 **{f"q{round(100 * q):02d}_m": float(v) for q, v in zip(_QUANTILES, q_all)},
                 **{f"sd_q{round(100 * q):02d}_m": float(v) for q, v in zip(_QUANTILES, sd)},
-                **{f"rel_sd_q{round(100 * q):02d}": float(v / m) for q, v, m in zip(_QUANTILES, sd, q_all)},
+                **{
+                    f"rel_sd_q{round(100 * q):02d}": float(v / m)
+                    for q, v, m in zip(_QUANTILES, sd, q_all)
+                },
                 "max_rel_sd": float(np.max(sd / q_all)),
             }
         )
@@ -1270,7 +1372,11 @@ def _header(quick: bool, out: Path) -> None:
         f"jax {jax.__version__}, backend {jax.default_backend()}, "
         f"{jax.device_count()} devices, x64 {jax.config.read('jax_enable_x64')}"
     )
-    print(f"output: {out}")
+    try:
+        load = "load average " + " ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        load = "load average unknown"
+    print(f"output: {out}; {load} (other processes skew the times; ratios less so)")
     print("=" * 78)
 
 

@@ -281,6 +281,40 @@ def cmd_demo(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ report
+def cmd_report(args) -> int:
+    from lrfcal.report import ReportError, render_report
+
+    post = Path(args.posterior)
+    if not post.exists():
+        raise UserError(f"{post}: no such posterior file")
+    for flag, val in (("--scene", args.scene), ("--data", args.data), ("--priors", args.priors)):
+        if val and not Path(val).exists():
+            raise UserError(f"{flag}: {val}: no such file")
+    if not str(args.out).endswith((".html", ".htm")):
+        raise UserError(f"--out: {args.out}: expected an .html file")
+    print(f"running the calibration-report notebook on {post} ...", file=sys.stderr)
+    try:
+        render_report(post.resolve(), args.out, scene_path=args.scene, data_path=args.data,
+                      priors_path=args.priors, timeout=args.timeout)
+    except ReportError as e:
+        print(f"error: report notebook: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ sbc
+def cmd_sbc(args) -> int:
+    if args.n_sims < 1:
+        raise UserError(f"--n-sims: must be >= 1, got {args.n_sims}")
+    _setup_jax()
+    from lrfcal.sbc import run_sbc_cli
+
+    return run_sbc_cli(args.scene, args.n_sims, args.priors, args.seed, Path(args.out),
+                       args.draws, not args.no_progress)
+
+
 # ------------------------------------------------------------------------------ bench
 def cmd_bench(args) -> int:
     _setup_jax(devices=4)
@@ -464,6 +498,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--out", default="bench-results")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("report", help="calibration report (HTML) from a posterior")
+    p.add_argument("posterior")
+    p.add_argument("--out", required=True, help="REPORT.html (written atomically)")
+    p.add_argument("--scene", help="scene file (default: the text stored in the posterior)")
+    p.add_argument("--data", help="data file (default: the path stored in the posterior)")
+    p.add_argument("--priors", help="priors file, for the reproducibility hashes")
+    p.add_argument("--timeout", type=int, default=900, help="per-cell time limit [s]")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("sbc", help="simulation-based calibration of the sampler")
+    p.add_argument("scene")
+    p.add_argument("--n-sims", type=int, required=True)
+    p.add_argument("--priors")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--draws", type=int, default=100)
+    p.add_argument("--out", default="sbc-results")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_sbc)
 
     p = sub.add_parser("forecast", help="R_max and P_d forecasts from a posterior")
     p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")

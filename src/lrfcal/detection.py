@@ -8,12 +8,16 @@ which is 50 % at the threshold (V, "Radiometric Model"). With signal fading (a
 mean-one factor u), :math:`P_d = E_u[\Phi(N_f(uS/S_{th}-1))]`:
 
 * log-normal scintillation of index σ_I²: :math:`\ln u \sim N(-s^2/2, s^2)`,
-  :math:`s^2 = \ln(1+\sigma_I^2)`, by Gauss-Hermite quadrature;
-* gamma speckle with M modes: :math:`u \sim \Gamma(M, 1/M)`, by generalised
-  Gauss-Laguerre quadrature.
+  :math:`s^2 = \ln(1+\sigma_I^2)`;
+* gamma speckle with M modes: :math:`u \sim \Gamma(M, 1/M)`.
 
-The node count is ``[receiver.fading] nodes``. Rice's false-alarm rate for Gaussian
-noise of bandwidth B is :math:`FAR \approx (B/\sqrt3)\,e^{-N_f^2/2}`.
+The expectation is taken by Gauss quadrature over u (Gauss-Hermite in log u, or
+generalised Gauss-Laguerre) when fading is weak, and over the noise (Gauss-Hermite,
+with the fading law's survival function) when it is strong; see
+:func:`_faded_probability`. The node count is ``[receiver.fading] nodes``.
+
+Rice's false-alarm rate for Gaussian noise of bandwidth B is
+:math:`FAR \approx (B/\sqrt3)\,e^{-N_f^2/2}`.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.special
+from jax.scipy.special import gammaincc
 
 from lrfcal.link import log_gain, log_required_gain
 from lrfcal.rmax import DEFAULT_NEWTON_STEPS, MaxRange, Status, solve_log_range
@@ -59,14 +64,69 @@ def _nodes(kind: str, n: int, modes: int):
     return x / modes, w / math.gamma(modes)
 
 
-def _fading_factors(scene: Scene):
+@functools.lru_cache(maxsize=64)
+def _noise_nodes(n: int):
+    """Gauss-Hermite nodes/weights for E[f(z)], z ~ N(0, 1) (weights sum to 1)."""
+    t, w = np.polynomial.hermite.hermgauss(n)
+    return math.sqrt(2.0) * t, w / math.sqrt(math.pi)
+
+
+#: Use the noise-side rule where N_f²·sd(log u) ≥ this (see _faded_probability).
+_STRONG_FADING = 10.0
+
+
+def _fading_factors(scene: Scene, dtype):
     """(u_k, w_k) with E[f(u)] ≈ Σ w_k f(u_k); u_k has the parameters' shape + (n,)."""
     cfg, p = scene.config, scene.params
-    z, w = _nodes(cfg.fading, cfg.fading_nodes, cfg.speckle_modes)
+    z, w = (jnp.asarray(x, dtype) for x in _nodes(cfg.fading, cfg.fading_nodes, cfg.speckle_modes))
     if cfg.fading == "gamma":
-        return jnp.asarray(z), jnp.asarray(w)
+        return z, w
     s2 = jnp.log1p(p["scintillation_index"])[..., None]
     return jnp.exp(jnp.sqrt(s2) * z - 0.5 * s2), jnp.asarray(w)
+
+
+def _faded_probability(scene: Scene, nf, ratio):
+    r"""E_u[Φ(N_f(u s - 1))] for mean signal ratio s, by one of two exact rewritings.
+
+    Fading side: :math:`\sum_k w_k Φ(N_f(u_k s - 1))` over the fading law's nodes. Its
+    integrand is a step of width 1/N_f in log u, so it converges only when the fading
+    is weak, N_f·sd(log u) ≲ 1.
+
+    Noise side: swapping the order of the double integral,
+    :math:`P_d = E_z[S_u((1 + z/N_f)/s)]`, z ~ N(0, 1), with the fading law's survival
+    function S_u (1 for a non-positive argument) by Gauss-Hermite in z: its integrand
+    is a step of width N_f·sd(log u) in z, so it converges when fading is strong. The
+    kink of S_u at z = -N_f costs ~φ(N_f) (2e-9 at N_f = 6).
+
+    The rule is picked per element by N_f²·sd(log u) ≥ 10 (measured: the cross-over
+    lies near N_f·sd(log u) = 10/N_f for N_f = 6-10). With 16 nodes the error is
+    ≲ 1e-4 at N_f = 6 and ≲ 1e-6 at N_f = 8 in the worst case (the cross-over),
+    ≲ 1e-8 with 64 nodes; tests/test_detection.py checks it against scipy.
+    """
+    cfg, p = scene.config, scene.params
+    nf = nf[..., None]
+    ratio = ratio[..., None]
+    dtype = jnp.result_type(nf, ratio)
+    u, w = _fading_factors(scene, dtype)
+    fading_side = jnp.sum(w * norm_cdf(nf * (u * ratio - 1.0)), axis=-1)
+
+    z, wz = (jnp.asarray(x, dtype) for x in _noise_nodes(cfg.fading_nodes))
+    t = (1.0 + z / nf) / ratio  # the fading factor the noise sample z needs
+    pos = t > 0
+    t_safe = jnp.where(pos, t, 1.0)
+    if cfg.fading == "gamma":
+        m = float(cfg.speckle_modes)
+        sd_log = math.sqrt(float(scipy.special.polygamma(1, m)))
+        survival = gammaincc(m, m * t_safe)
+        strong = jnp.square(nf[..., 0]) * sd_log >= _STRONG_FADING
+    else:
+        s2 = jnp.log1p(p["scintillation_index"])[..., None]
+        sd_log = jnp.sqrt(s2)
+        strong = jnp.square(nf[..., 0]) * sd_log[..., 0] >= _STRONG_FADING
+        sd_safe = jnp.where(strong[..., None], sd_log, 1.0)
+        survival = norm_cdf(-(jnp.log(t_safe) + 0.5 * s2) / sd_safe)
+    noise_side = jnp.sum(wz * jnp.where(pos, survival, 1.0), axis=-1)
+    return jnp.where(strong, noise_side, fading_side)
 
 
 def detection_probability_at_ratio(scene: Scene, ratio):
@@ -75,8 +135,8 @@ def detection_probability_at_ratio(scene: Scene, ratio):
     ratio = jnp.asarray(ratio)
     if scene.config.fading is None:
         return norm_cdf(nf * (ratio - 1.0))
-    u, w = _fading_factors(scene)
-    return jnp.sum(w * norm_cdf(nf[..., None] * (u * ratio[..., None] - 1.0)), axis=-1)
+    nf, ratio = jnp.broadcast_arrays(nf, ratio)
+    return _faded_probability(scene, nf, ratio)
 
 
 def detection_probability(scene: Scene, range_m):
@@ -135,23 +195,32 @@ def _solve_ratio_jvp(steps, primals, tangents):
 
 
 def signal_ratio_at_probability(scene: Scene, p, *, steps: int = 40):
-    """log(S/S_th) at which P_d = p. Closed form without fading; else a 1-D root."""
+    """log(S/S_th) at which P_d = p. Closed form without fading; else a 1-D root.
+
+    -inf where any positive signal gives P_d ≥ p (p ≤ Φ(-N_f) without fading, p ≤ 0
+    with it); +inf for p ≥ 1 (P_d < 1 at every finite signal)."""
     nf = _threshold_factor(scene)
     p = jnp.asarray(p, dtype=jnp.result_type(nf, float))
     if scene.config.fading is None:
         s = 1.0 + norm_ppf(p) / nf
         return jnp.where(s > 0, jnp.log(jnp.where(s > 0, s, 1.0)), -jnp.inf)
-    return _solve_ratio(scene, p, steps)
+    v = _solve_ratio(scene, p, steps)
+    return jnp.where(p >= 1.0, jnp.inf, jnp.where(p <= 0.0, -jnp.inf, v))
 
 
 def range_at_probability(scene: Scene, p, *, newton_steps: int = DEFAULT_NEWTON_STEPS) -> MaxRange:
     """R_p: the range where P_d(R) = p [m] (same solver as R_max, threshold scaled).
 
     Where P_d ≥ p holds at any positive signal (possible for small p without fading),
-    range_m is inf with status NEVER_BELOW.
+    range_m is inf with status NEVER_BELOW. For p ≥ 1, which only an infinite signal
+    reaches, range_m is 0 with status BELOW_MIN_RANGE (the mathematical root).
     """
     log_s = signal_ratio_at_probability(scene, p)
-    never = ~jnp.isfinite(log_s)
-    u, status = solve_log_range(scene, jnp.where(never, 0.0, log_s), newton_steps=newton_steps)
+    never = log_s == -jnp.inf
+    unreachable = log_s == jnp.inf
+    finite = ~(never | unreachable)
+    u, status = solve_log_range(scene, jnp.where(finite, log_s, 0.0), newton_steps=newton_steps)
+    status = jnp.where(unreachable, Status.BELOW_MIN_RANGE, status)
     status = jnp.where(never, Status.NEVER_BELOW, status).astype(jnp.int32)
-    return MaxRange(jnp.where(never, jnp.inf, jnp.exp(u)), status)
+    r = jnp.where(unreachable, 0.0, jnp.exp(u))
+    return MaxRange(jnp.where(never, jnp.inf, r), status)

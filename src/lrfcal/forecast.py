@@ -32,6 +32,7 @@ import numpy as np
 import xarray as xr
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from lrfcal._io import atomic_write
 from lrfcal.detection import detection_probability, range_at_probability
 from lrfcal.effects.atmosphere import reported_range_factor
 from lrfcal.rmax import max_range
@@ -564,7 +565,7 @@ def suggest_ranges(
     if grids:
         mesh = np.meshgrid(*grids, indexing="ij")
         vals = {k: jnp.asarray(m.ravel()) for k, m in zip(names, mesh, strict=True)}
-    r = np.atleast_1d(np.asarray(max_range(_with_params(s, **vals)).range_m, float))
+    r = np.atleast_1d(np.asarray(jax.jit(max_range)(_with_params(s, **vals)).range_m, float))
     r = r[np.isfinite(r)]
     top = float(r.max()) if r.size else 0.0
     if top <= 0:
@@ -630,8 +631,6 @@ def forecast_table(ds: xr.Dataset) -> list[dict[str, str]]:
 def write_forecast(ds: xr.Dataset, path) -> Path:
     """Write a forecast whole or not at all: ``.nc`` (netCDF via h5netcdf, the whole
     Dataset) or ``.csv`` (:func:`forecast_table`). A temporary file, then rename."""
-    import os
-    import tempfile
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -642,13 +641,4 @@ def write_forecast(ds: xr.Dataset, path) -> Path:
 
         write_csv_atomic(forecast_table(ds), path)
         return path
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        ds.to_netcdf(tmp, engine="h5netcdf")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))

@@ -11,13 +11,12 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
+from lrfcal._io import atomic_text
 from lrfcal.detection import detection_probability
 from lrfcal.effects.atmosphere import reported_range_factor
 from lrfcal.rmax import Status, max_range
@@ -146,16 +145,7 @@ def write_csv_atomic(rows: list[dict], path: str | Path, header_comment: str = "
     _atomic_text(path, buf.getvalue())
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+_atomic_text = atomic_text
 
 
 def write_truth(truth: dict, path: str | Path) -> None:

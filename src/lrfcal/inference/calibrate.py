@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import functools
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import arviz as az
@@ -22,6 +20,7 @@ import numpy as np
 import xarray as xr
 from numpyro.infer import Predictive
 
+from lrfcal._io import atomic_write
 from lrfcal.data import KIND_CENSORED, KIND_POINT, KIND_TRIAL, Observations
 from lrfcal.detection import detection_probability
 from lrfcal.inference.diagnostics import gate, identifiability
@@ -292,17 +291,7 @@ def assemble(problem: Problem, res, *, seed: int, prior_draws: int) -> xr.DataTr
 
 def write_posterior(dt: xr.DataTree, path: str | Path) -> Path:
     """Write the DataTree to netCDF atomically: a temporary file beside it, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        dt.to_netcdf(tmp, engine="h5netcdf")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda tmp: dt.to_netcdf(tmp, engine="h5netcdf"))
 
 
 def read_posterior(path: str | Path) -> xr.DataTree:

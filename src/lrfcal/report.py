@@ -1,0 +1,357 @@
+"""Calibration reports: the figures and tables the report notebook shows, and
+``lrfcal report``, which executes that notebook on a posterior and exports
+self-contained HTML (nbclient + nbconvert; images embedded as data URIs).
+
+The notebooks themselves are built from code in :mod:`lrfcal.notebooks`, so the
+committed ``notebooks/*.ipynb`` (no outputs) can be regenerated and checked.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+
+import matplotlib
+
+if "MPLBACKEND" not in os.environ:
+    matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lrfcal._io import atomic_text  # noqa: E402
+
+__all__ = [
+    "plot_observations",
+    "plot_prior_predictive",
+    "plot_traces",
+    "plot_prior_vs_posterior",
+    "plot_ppc",
+    "scene_table",
+    "reproducibility",
+    "gate_verdict",
+    "render_report",
+    "ReportError",
+]
+
+REPORT_SECTIONS = (
+    "1. The system and the scene",
+    "2. The data",
+    "3. Prior predictive check",
+    "4. Sampler diagnostics",
+    "5. Posterior against prior, and identifiability",
+    "6. Posterior predictive check",
+    "7. Forecasts",
+    "8. Uncertainty budget",
+    "9. Reproducibility",
+)
+
+
+class ReportError(RuntimeError):
+    """A report could not be produced; the message names the failing cell."""
+
+
+def scene_table(scene) -> str:
+    """Markdown table of the scene's numeric parameters (SI) and its effects."""
+    rows = ["| parameter (SI) | value |", "|---|---|"]
+    for k, v in sorted(scene.params.items()):
+        rows.append(f"| `{k}` | {float(np.asarray(v)):.6g} |")
+    return "\n".join(rows)
+
+
+def _group_labels(dt) -> dict:
+    return json.loads(dt.attrs.get("group_labels", "{}"))
+
+
+def plot_observations(dt):
+    """Observed maximum ranges (and censored intervals, trial counts) by condition."""
+    obs = dt["observed_data"].to_dataset()
+    const = dt["constant_data"].to_dataset()
+    labels = _group_labels(dt)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    kinds = const["row_kind"].values
+    col = "condition" if "condition" in labels else next(iter(labels), None)
+    codes = const[f"{col}_code"].values if col else np.zeros(kinds.size, int)
+    names = labels.get(col, ["all"]) if col else ["all"]
+    if "max_range_m" in obs:
+        pt = np.flatnonzero(kinds == 0)
+        x = codes[pt] + np.linspace(-0.15, 0.15, pt.size) if pt.size > 1 else codes[pt]
+        ax.plot(x, obs["max_range_m"].values / 1e3, "o", color="C0", label="max range")
+    if "range_lo_m" in obs:
+        ce = np.flatnonzero(kinds == 1)
+        for j, i in enumerate(ce):
+            xx = codes[i] + 0.25 + 0.02 * (j % 5)
+            ax.plot(
+                [xx, xx],
+                [obs["range_lo_m"].values[j] / 1e3, obs["range_hi_m"].values[j] / 1e3],
+                color="C1",
+                lw=3,
+                label="censored [lo, hi]" if j == 0 else None,
+            )
+    if "detections" in obs:
+        tr = np.flatnonzero(kinds == 2)
+        frac = obs["detections"].values / const["shots"].values
+        ax2 = ax.twinx()
+        ax2.plot(const["range_m"].values / 1e3, frac, "s", color="C2", label="detected fraction")
+        ax2.set_ylabel("detected fraction")
+        ax2.set_ylim(-0.05, 1.05)
+        ax.set_xlabel("trial range [km]" if tr.size == kinds.size else col or "")
+    if col and tr_free(kinds):
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels(names)
+        ax.set_xlabel(col)
+    ax.set_ylabel("range [km]")
+    ax.set_title("Observations")
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
+    return fig
+
+
+def tr_free(kinds) -> bool:
+    return bool(np.any(kinds != 2))
+
+
+def plot_prior_predictive(dt):
+    """Prior-predictive max ranges against the observed ones."""
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    if "max_range_m" in dt["prior_predictive"].data_vars:
+        pp = dt["prior_predictive"]["max_range_m"].values.ravel() / 1e3
+        pp = pp[np.isfinite(pp)]
+        ax.hist(
+            np.clip(pp, 0, np.quantile(pp, 0.995)),
+            bins=60,
+            color="C7",
+            alpha=0.7,
+            density=True,
+            label="prior predictive",
+        )
+        for i, v in enumerate(dt["observed_data"]["max_range_m"].values / 1e3):
+            ax.axvline(v, color="C0", lw=0.8, alpha=0.6, label="observed" if i == 0 else None)
+        ax.set_xlabel("max range [km]")
+        ax.legend(fontsize=8)
+    elif "p_detect" in dt["prior_predictive"].data_vars:
+        p = dt["prior_predictive"]["p_detect"].values.reshape(
+            -1, dt["prior_predictive"]["p_detect"].shape[-1]
+        )
+        r = dt["constant_data"]["range_m"].values / 1e3
+        ax.fill_between(
+            r,
+            np.quantile(p, 0.05, 0),
+            np.quantile(p, 0.95, 0),
+            alpha=0.3,
+            label="prior 90 % band of P_d",
+        )
+        obs = dt["observed_data"]["detections"].values / dt["constant_data"]["shots"].values
+        ax.plot(r, obs, "o", label="observed fraction")
+        ax.set_xlabel("range [km]")
+        ax.legend(fontsize=8)
+    ax.set_title("Prior predictive check: do the priors allow the data?")
+    return fig
+
+
+def _scalar_vars(ds, names):
+    out = []
+    for v in names:
+        if v not in ds.data_vars:
+            continue
+        extra = [d for d in ds[v].dims if d not in ("chain", "draw")]
+        if not extra:
+            out.append((v, ds[v].values))
+        else:
+            for c in ds[v].coords[extra[0]].values:
+                out.append((f"{v}[{c}]", ds[v].sel({extra[0]: c}).values))
+    return out
+
+
+REPORT_VARS = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs", "log_identified")
+
+
+def plot_traces(dt):
+    """Trace per chain for each reported parameter."""
+    post = dt["posterior"].to_dataset()
+    items = _scalar_vars(
+        post, [v for v in REPORT_VARS if v != "log_identified" or post[v].ndim == 2]
+    )
+    fig, axes = plt.subplots(
+        len(items), 1, figsize=(8, 1.4 * len(items) + 0.5), sharex=True, squeeze=False
+    )
+    for ax, (name, x) in zip(axes[:, 0], items, strict=True):
+        for c in range(x.shape[0]):
+            ax.plot(x[c], lw=0.5, alpha=0.8)
+        ax.set_ylabel(name, fontsize=8)
+    axes[-1, 0].set_xlabel("draw")
+    fig.suptitle("Traces (one colour per chain)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_prior_vs_posterior(dt):
+    """Prior and posterior marginals per parameter: how far did the data move each?"""
+    post = dt["posterior"].to_dataset()
+    prior = dt["prior"].to_dataset()
+    items = _scalar_vars(post, REPORT_VARS)
+    pitems = dict(_scalar_vars(prior, REPORT_VARS))
+    n = len(items)
+    cols = 3
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(12, 2.8 * rows), squeeze=False)
+    for ax, (name, x) in zip(axes.ravel(), items, strict=False):
+        x = x.ravel()
+        if name in pitems:
+            y = pitems[name].ravel()
+            lo, hi = np.quantile(np.concatenate([x, y]), [0.005, 0.995])
+            ax.hist(np.clip(y, lo, hi), bins=50, density=True, alpha=0.4, color="C7", label="prior")
+        ax.hist(x, bins=50, density=True, alpha=0.7, color="C0", label="posterior")
+        ax.set_title(name, fontsize=9)
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def plot_ppc(dt):
+    """Posterior predictive 90 % intervals for each point row, with the observation."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    if "max_range_m" in dt["posterior_predictive"].data_vars:
+        pp = dt["posterior_predictive"]["max_range_m"].values
+        pp = pp.reshape(-1, pp.shape[-1]) / 1e3
+        obs = dt["observed_data"]["max_range_m"].values / 1e3
+        i = np.arange(obs.size)
+        lo, med, hi = np.quantile(pp, [0.05, 0.5, 0.95], axis=0)
+        ax.vlines(i, lo, hi, color="C0", lw=3, alpha=0.5, label="90 % predictive")
+        ax.plot(i, med, "_", color="C0", ms=10)
+        ax.plot(i, obs, "o", color="k", ms=4, label="observed")
+        inside = np.mean((obs >= lo) & (obs <= hi))
+        ax.set_title(
+            f"Posterior predictive check: {inside:.0%} of observations inside their 90 % interval"
+        )
+        ax.set_xlabel("point observation")
+        ax.set_ylabel("max range [km]")
+    elif "detections" in dt["posterior_predictive"].data_vars:
+        pp = dt["posterior_predictive"]["detections"].values
+        pp = pp.reshape(-1, pp.shape[-1])
+        obs = dt["observed_data"]["detections"].values
+        r = dt["constant_data"]["range_m"].values / 1e3
+        lo, hi = np.quantile(pp, [0.05, 0.95], axis=0)
+        ax.vlines(r, lo, hi, color="C0", lw=3, alpha=0.5, label="90 % predictive")
+        ax.plot(r, obs, "o", color="k", label="observed")
+        ax.set_xlabel("range [km]")
+        ax.set_ylabel("detections")
+        ax.set_title("Posterior predictive check (detection counts)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def gate_verdict(dt) -> str:
+    """The diagnostics gate in words."""
+    g = json.loads(dt.attrs["gate"])
+    if g.get("note"):
+        return g["note"]
+    if g["passed"]:
+        return (
+            "PASSED: every chain agrees (R-hat ≤ 1.01), there are enough effective "
+            "draws (ESS ≥ 100 per chain), and the sampler reported no divergences and "
+            "healthy energy (E-BFMI ≥ 0.3). The posterior below can be trusted as a "
+            "sample."
+        )
+    return "FAILED: " + "; ".join(g["failures"]) + ". Treat the numbers below with caution."
+
+
+def file_sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def reproducibility(dt, paths: dict[str, str] | None = None) -> str:
+    """Markdown table: versions, seed, sampler settings, hashes."""
+    import arviz
+    import jax
+    import numpyro
+
+    rows = [
+        "| item | value |",
+        "|---|---|",
+        f"| lrfcal | {dt.attrs.get('lrfcal_version')} |",
+        f"| jax / numpyro / arviz | {jax.__version__} / {numpyro.__version__} / "
+        f"{arviz.__version__} |",
+        f"| python / platform | {platform.python_version()} / {platform.platform()} |",
+        f"| seed | {dt.attrs.get('seed')} |",
+        f"| sampler | `{dt.attrs.get('sampler_settings')}` |",
+        f"| likelihood | {dt.attrs.get('likelihood')} |",
+        f"| data file | `{dt.attrs.get('data_path')}` sha256 `{dt.attrs.get('data_sha256')}` |",
+        "| scene text sha256 | `"
+        + hashlib.sha256(dt.attrs.get("scene_toml", "").encode()).hexdigest()
+        + "` |",
+    ]
+    for k, p in (paths or {}).items():
+        if p and Path(p).exists():
+            rows.append(f"| {k} | `{p}` sha256 `{file_sha256(p)}` |")
+    return "\n".join(rows)
+
+
+# ------------------------------------------------------------------------ rendering
+def _first_error(nb):
+    for i, cell in enumerate(nb.cells):
+        for out in cell.get("outputs", []):
+            if out.get("output_type") == "error":
+                first = (cell.source.strip().splitlines() or [""])[0][:60]
+                return i, first, out.get("ename", ""), out.get("evalue", "")
+    return None
+
+
+def execute_notebook(nb, *, timeout: int = 600, cwd: str | None = None):
+    """Execute in a fresh kernel; raise ReportError naming the first failing cell."""
+    from nbclient import NotebookClient
+
+    client = NotebookClient(
+        nb,
+        timeout=timeout,
+        kernel_name="python3",
+        allow_errors=True,
+        resources={"metadata": {"path": cwd or os.getcwd()}},
+    )
+    client.execute()
+    err = _first_error(nb)
+    if err is not None:
+        i, first, ename, evalue = err
+        raise ReportError(f"cell {i} ({first!r}) failed: {ename}: {evalue}")
+    return nb
+
+
+def to_html(nb, *, hide_code: bool = False) -> str:
+    """Self-contained HTML (figures embedded as data URIs); ``hide_code`` for customers."""
+    from nbconvert import HTMLExporter
+
+    exporter = HTMLExporter(template_name="lab")
+    exporter.exclude_input_prompt = True
+    exporter.exclude_output_prompt = True
+    exporter.exclude_input = hide_code
+    body, _ = exporter.from_notebook_node(nb)
+    return body
+
+
+def write_text_atomic(path, text: str) -> Path:
+    return atomic_text(path, text)
+
+
+def render_report(
+    posterior_path,
+    out_html,
+    *,
+    scene_path: str | None = None,
+    data_path: str | None = None,
+    timeout: int = 900,
+    **params,
+) -> Path:
+    """Run the calibration-report notebook on a posterior file and write HTML atomically."""
+    from lrfcal.notebooks import calibration_report
+
+    nb = calibration_report(
+        posterior_path=str(posterior_path), scene_path=scene_path, data_path=data_path, **params
+    )
+    execute_notebook(nb, timeout=timeout)
+    return write_text_atomic(out_html, to_html(nb, hide_code=True))

@@ -1,0 +1,352 @@
+"""Forecasts: coverage on a held-out condition, P_d properties, the variance split, the
+Sobol estimator, sweeps, new groups, sharding, the ``forecast`` command and the plots.
+
+One small posterior (Kruapech scene, three conditions) is fitted once per module; a tiny
+partially pooled one (C per unit) once more for the new-group test.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import jax
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+import xarray as xr
+from conftest import MODELS
+from matplotlib.figure import Figure
+
+import lrfcal
+from lrfcal.cli import main
+from lrfcal.effects.atmosphere import reported_range_factor
+from lrfcal.forecast import (
+    ForecastError,
+    forecast_table,
+    format_forecast,
+    posterior_draws,
+    sobol_first_order,
+    suggest_ranges,
+    uncertainty_budget,
+)
+from lrfcal.inference.priors import load_priors, parse_priors
+from lrfcal.plots import (
+    plot_budget,
+    plot_fan,
+    plot_forecast_summary,
+    plot_pd_bands,
+    plot_signal_vs_range,
+    save_figure,
+)
+from lrfcal.simulate import simulate, write_csv_atomic
+
+TRUTH = {"C": 0.3, "rho": 0.21, "cos_phi": 0.5}
+CONDITIONS = [("clear", 0.05), ("haze", 0.25), ("mist", 0.8)]
+# init_at_map=False skips the MAP start: its compile costs more than these short runs
+NUTS = {"chains": 2, "draws": 300, "warmup": 300, "progress": False, "init_at_map": False}
+FAST = {"prior_draws": 200}
+RANGES = np.arange(250.0, 5001.0, 250.0)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return lrfcal.load_scene(MODELS / "kruapech2010.toml")
+
+
+@pytest.fixture(scope="module")
+def posterior(scene, tmp_path_factory):
+    rows, _ = simulate(scene, 8, seed=1, conditions=CONDITIONS, truth=TRUTH)
+    path = tmp_path_factory.mktemp("forecast") / "obs.csv"
+    write_csv_atomic(rows, path)
+    obs = lrfcal.load_observations(path)
+    priors = load_priors(MODELS / "kruapech2010_priors.toml")
+    return lrfcal.calibrate(scene, obs, priors, **NUTS, **FAST)
+
+
+@pytest.fixture(scope="module")
+def posterior_path(posterior, tmp_path_factory):
+    return lrfcal.write_posterior(posterior, tmp_path_factory.mktemp("post") / "post.nc")
+
+
+@pytest.fixture(scope="module")
+def held_out(posterior):
+    """Forecast at a condition not in the data (α = 0.4 km⁻¹), with P_d."""
+    return lrfcal.forecast(
+        posterior, None, RANGES, extinction_per_km=0.4, required_range_m=2e3, devices=jax.devices()
+    )
+
+
+@pytest.fixture(scope="module")
+def sweep(posterior):
+    return lrfcal.forecast(posterior, None, RANGES, visibility_km=[3.0, 5.0, 10.0])
+
+
+def true_max_range(scene, **over):
+    s = lrfcal.with_params(scene, **TRUTH, **over)
+    r = float(lrfcal.max_range(s).range_m)
+    return r * float(reported_range_factor(s)) if s.config.refraction else r
+
+
+# ------------------------------------------------------------------------- (1) coverage
+def test_held_out_condition_interval_contains_truth(held_out, scene):
+    assert held_out.max_range_m.dims == ("sample",)  # a scalar override adds no dim
+    assert float(held_out.extinction_per_km) == 0.4
+    truth = true_max_range(scene, extinction_per_km=0.4)
+    lo, hi = held_out.max_range_quantiles.sel(quantile=[0.05, 0.95]).values
+    assert lo < truth < hi
+    # the epistemic interval of the model R_max too (what the data identify)
+    mlo, mhi = held_out.model_max_range_quantiles.sel(quantile=[0.05, 0.95]).values
+    assert mlo < truth < mhi
+    assert np.all(held_out.status.values == 0)
+
+
+# ------------------------------------------------------------------ (2), (3) P_d
+def test_p_detect_monotone_in_range(held_out):
+    for name in ("p_detect", "p_detect_lo", "p_detect_hi"):
+        assert np.all(np.diff(held_out[name].values) <= 1e-12), name
+    pd = held_out.p_detect.values
+    assert pd[0] > 0.99 and pd[-1] < 0.01  # the grid spans the fall-off
+    assert np.all(held_out.p_detect_lo.values <= pd + 1e-12)
+    assert np.all(pd <= held_out.p_detect_hi.values + 1e-12)
+
+
+def test_law_of_total_variance(held_out, sweep):
+    for ds in (held_out, sweep):
+        total = ds.p_detect_var_epistemic + ds.p_detect_var_aleatoric
+        np.testing.assert_allclose(total.values, ds.p_detect_var_total.values, rtol=0, atol=1e-12)
+        assert float(ds.p_detect_var_epistemic.max()) > 0  # not trivially zero
+        assert float(ds.p_detect_var_aleatoric.max()) > 0
+
+
+def test_range_at_pd_and_required(held_out):
+    rp = held_out.range_at_pd_m.values
+    assert np.all(np.isfinite(rp))
+    # P_d >= p at the credible range for at least the requested share of draws
+    assert np.mean(rp >= float(held_out.range_at_pd_credible_m)) >= 0.95 - 1e-9
+    share = np.mean(held_out.model_max_range_m.values > 2e3)
+    assert float(held_out.p_exceeds_required) == pytest.approx(share)
+
+
+# ------------------------------------------------------------------------- (4) Sobol
+def test_sobol_ishigami():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-np.pi, np.pi, (20000, 3))
+    a, b = 7.0, 0.1
+    y = np.sin(x[:, 0]) + a * np.sin(x[:, 1]) ** 2 + b * x[:, 2] ** 4 * np.sin(x[:, 0])
+    s = [sobol_first_order(x[:, i], y) for i in range(3)]
+    np.testing.assert_allclose(s, [0.3139, 0.4424, 0.0], atol=0.03)
+
+
+def test_sobol_linear():
+    rng = np.random.default_rng(1)
+    x1, x2 = rng.standard_normal((2, 20000))
+    y = 2.0 * x1 + x2
+    assert sobol_first_order(x1, y) == pytest.approx(0.8, abs=0.03)
+    assert sobol_first_order(x2, y) == pytest.approx(0.2, abs=0.03)
+    assert sobol_first_order(x1, np.zeros_like(x1)) == 0.0  # no variance: no share
+
+
+def test_budget_names_the_identified_product(posterior):
+    draws = posterior_draws(posterior, {"condition": "haze"})
+    log_r = np.log(draws["C"] * draws["rho"] * draws["cos_phi"])
+    out = uncertainty_budget(draws, log_r)
+    assert out["log_identified"] > 0.9
+    assert set(out) <= {"C", "rho", "alpha_per_km", "cos_phi", "log_identified"}
+
+
+# ---------------------------------------------------------------------- (5) overrides
+def test_overrides_broadcast(sweep, held_out, posterior):
+    assert sweep.max_range_m.dims == ("visibility_km", "sample")
+    assert sweep.model_max_range_m.dims == ("visibility_km", "sample")
+    assert sweep.max_range_quantiles.dims == ("quantile", "visibility_km")
+    assert sweep.p_detect.dims == ("visibility_km", "range_m")
+    assert sweep.range_at_pd_credible_m.dims == ("visibility_km",)
+    np.testing.assert_array_equal(sweep.visibility_km.values, [3.0, 5.0, 10.0])
+    med = sweep.max_range_quantiles.sel(quantile=0.5).values
+    assert np.all(np.diff(med) > 0)
+    assert np.all(np.diff(sweep.model_max_range_m.values, axis=0) > 0)  # every draw
+    # a scalar override gives no extra dim, and the same numbers as that sweep slice
+    one = lrfcal.forecast(posterior, None, RANGES, visibility_km=5.0)
+    assert "visibility_km" not in one.dims and one.max_range_m.dims == ("sample",)
+    assert float(one.visibility_km) == 5.0
+    np.testing.assert_allclose(
+        one.model_max_range_m.values,
+        sweep.model_max_range_m.sel(visibility_km=5.0).values,
+        rtol=1e-9,
+    )
+    assert "visibility_km = 5" in format_forecast(one)
+
+
+def test_two_sweeps_and_parameter_override(posterior):
+    ds = lrfcal.forecast(posterior, None, RANGES[::4], visibility_km=[3.0, 10.0], rho=[0.1, 0.2])
+    assert ds.max_range_m.dims == ("visibility_km", "rho", "sample")
+    assert ds.max_range_quantiles.dims == ("quantile", "visibility_km", "rho")
+    # the override replaces the posterior draws of rho: R_max grows with it, every draw
+    assert np.all(ds.model_max_range_m.sel(rho=0.2).values > ds.model_max_range_m.sel(rho=0.1))
+    assert "rho" not in ds.parameter.values
+    text = format_forecast(ds)
+    assert "visibility_km, rho" in text and "10, 0.2" in text
+    rows = forecast_table(ds)
+    assert {r["visibility_km"] for r in rows} == {"3", "10"}
+    assert sum(r["quantity"] == "p_detect" for r in rows) == 4 * RANGES[::4].size
+    fig = plot_forecast_summary(ds)
+    assert isinstance(fig, Figure)
+    plt.close(fig)
+
+
+def test_bad_overrides_raise(posterior):
+    with pytest.raises(ForecastError, match="unknown scene field"):
+        lrfcal.forecast(posterior, None, None, not_a_field=1.0)
+    with pytest.raises(ForecastError, match="extinction_per_km"):
+        lrfcal.forecast(posterior, None, None, extinction_per_km=[0.1, -0.2])
+    with pytest.raises(ForecastError, match="visibility_km"):
+        lrfcal.forecast(posterior, None, None, visibility_km=0.0)
+    with pytest.raises(ForecastError, match="number"):
+        lrfcal.forecast(posterior, None, None, visibility_km="far")
+    with pytest.raises(ForecastError, match="ranges"):
+        lrfcal.forecast(posterior, None, [2000.0, 1000.0], visibility_km=5.0)
+    with pytest.raises(ForecastError, match="credibility"):
+        lrfcal.forecast(posterior, None, None, credibility=1.0, visibility_km=5.0)
+
+
+def test_groups_are_checked(posterior):
+    with pytest.raises(ForecastError, match="group condition=<label>"):
+        lrfcal.forecast(posterior)  # α is per condition: a group must be chosen
+    with pytest.raises(ForecastError, match="unknown condition label"):
+        lrfcal.forecast(posterior, group={"condition": "fog"})
+    with pytest.raises(ForecastError, match="unknown group column"):
+        lrfcal.forecast(posterior, group={"unit": "a"}, visibility_km=5.0)
+    with pytest.raises(ForecastError, match="partially pooled"):
+        lrfcal.forecast(posterior, group={"condition": "new"})
+
+
+# ---------------------------------------------------------------------- (6) new group
+@pytest.fixture(scope="module")
+def pooled(scene, tmp_path_factory):
+    rows = []
+    for i, (unit, c) in enumerate((("a", 0.25), ("b", 0.35), ("c", 0.45))):
+        unit_rows, _ = simulate(scene, 6, seed=10 + i, truth={"C": c})
+        rows += [r | {"unit": unit} for r in unit_rows]
+    path = tmp_path_factory.mktemp("pooled") / "units.csv"
+    write_csv_atomic(rows, path)
+    priors = parse_priors(
+        {
+            "C": {"dist": "uniform", "low": 0.01, "high": 1.0, "per": "unit", "pool": "partial"},
+            "sigma_obs": {"dist": "halfnormal", "scale": 0.2},
+        }
+    )
+    tiny = NUTS | {"draws": 200, "warmup": 200}
+    return lrfcal.calibrate(scene, lrfcal.load_observations(path), priors, **tiny, **FAST)
+
+
+def test_new_group_is_wider_than_known(pooled):
+    def width(group):
+        ds = lrfcal.forecast(pooled, None, None, p=None, group=group)
+        q = ds.model_max_range_quantiles.sel(quantile=[0.05, 0.95]).values
+        return q[1] - q[0]
+
+    known, new = width({"unit": "b"}), width({"unit": "new"})
+    assert new > 2.0 * known > 0
+    with pytest.raises(ForecastError, match="group unit=<label> or new"):
+        lrfcal.forecast(pooled, None, None, p=None)
+
+
+# ------------------------------------------------------------------------ (7) devices
+def test_one_and_two_devices_agree(posterior):
+    if len(jax.devices()) < 2:
+        pytest.skip("needs two devices (conftest sets two host devices)")
+    kw = {"extinction_per_km": 0.4, "required_range_m": 2e3}
+    two = lrfcal.forecast(posterior, None, RANGES, devices=jax.devices()[:2], **kw)
+    # one device, and 600 draws in chunks of 256 (the last one padded)
+    one = lrfcal.forecast(posterior, None, RANGES, devices=jax.devices()[:1], chunk=256, **kw)
+    assert one.attrs["draws"] == two.attrs["draws"] == 600
+    for name in one.data_vars:
+        np.testing.assert_allclose(one[name].values, two[name].values, rtol=1e-12, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------- (8) CLI
+def test_cli_forecast_writes_csv_and_plot(posterior_path, tmp_path, capsys):
+    out, fig = tmp_path / "f.csv", tmp_path / "f.png"
+    argv = ["forecast", str(posterior_path), "--visibility-km", "5", "10"]
+    argv += ["--ranges-km", "0.5:6:0.5", "--out", str(out), "--plot", str(fig)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "R_max quantiles" in text and "P_d" in text
+    assert fig.stat().st_size > 0
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    assert set(rows[0]) == {"visibility_km", "quantity", "range_m", "quantile", "value"}
+    pd = [r for r in rows if r["quantity"] == "p_detect"]
+    assert len(pd) == 2 * 12  # two visibilities, 0.5 .. 6 km in 0.5 km steps
+    assert {float(r["range_m"]) for r in pd} == {500.0 * k for k in range(1, 13)}
+    quants = {(r["visibility_km"], r["quantile"]) for r in rows if r["quantity"] == "max_range_m"}
+    assert quants == {(v, q) for v in ("5", "10") for q in ("0.05", "0.5", "0.95")}
+    assert {r["quantity"] for r in rows} >= {"p_detect_lo", "p_detect_hi", "model_max_range_m"}
+
+
+def test_cli_forecast_netcdf_and_default_ranges(posterior_path, tmp_path, posterior):
+    out = tmp_path / "f.nc"
+    argv = ["forecast", str(posterior_path), "--group", "condition=haze", "--out", str(out)]
+    assert main([*argv, "--required-km", "2"]) == 0
+    with xr.open_dataset(out, engine="h5netcdf") as ds:
+        assert "p_detect" in ds and ds.range_m.size > 5
+        assert "p_exceeds_required" in ds and ds.attrs["group"] == '{"condition": "haze"}'
+        np.testing.assert_allclose(
+            ds.range_m.values, suggest_ranges(posterior, None, {"condition": "haze"})
+        )
+    assert not list(tmp_path.glob(".*"))  # no temporary files left
+
+
+@pytest.mark.parametrize(
+    "extra, flag",
+    [
+        (["--extinction-per-km", "-0.1"], "--extinction-per-km"),
+        (["--extinction-per-km", "x"], "--extinction-per-km"),
+        (["--visibility-km", "0"], "--visibility-km"),
+        (["--ranges-km", "6:0.5:0.5"], "--ranges-km"),
+        (["--ranges-km", "0.5:6:0"], "--ranges-km"),
+        (["--ranges-km", "0.5:six:0.5"], "--ranges-km"),
+        (["--ranges-km", "0.5:6"], "--ranges-km"),
+        (["--group", "condition=fog"], "--group"),
+        (["--group", "unit=a"], "--group"),
+        (["--group", "condition"], "--group"),
+        (["--out", "f.txt"], "--out"),
+        (["--plot", "f.nope"], "--plot"),
+        (["--pd", "1.5"], "--pd"),
+    ],
+)
+def test_cli_forecast_bad_input_one_line(posterior_path, capsys, extra, flag):
+    assert main(["forecast", str(posterior_path), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {flag}") and "\n" not in err, err
+
+
+def test_cli_forecast_bad_posterior(tmp_path, capsys):
+    assert main(["forecast", str(tmp_path / "missing.nc")]) == 2
+    assert "\n" not in capsys.readouterr().err.strip()
+    bad = tmp_path / "bad.nc"
+    bad.write_text("not netcdf")
+    assert main(["forecast", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not a readable lrfcal posterior" in err and "\n" not in err
+
+
+# -------------------------------------------------------------------------- (9) plots
+def test_plots_return_figures(sweep, held_out, posterior, scene, tmp_path):
+    figs = [
+        plot_fan(sweep),
+        plot_fan(held_out),  # no sweep: a histogram
+        plot_pd_bands(sweep),
+        plot_pd_bands(held_out),
+        plot_budget(sweep),
+        plot_forecast_summary(sweep),
+        plot_forecast_summary(held_out),
+    ]
+    draws = posterior_draws(posterior, {"condition": "haze"}, max_draws=50)
+    figs.append(plot_signal_vs_range(scene, draws, RANGES, n_draws=50))
+    for fig in figs:
+        assert isinstance(fig, Figure)
+    path = save_figure(figs.pop(), tmp_path / "signal.png")
+    assert path.stat().st_size > 0
+    for fig in figs:
+        plt.close(fig)

@@ -1,0 +1,102 @@
+"""Notebooks are tests too: the committed ones are current (regenerated from
+lrfcal.notebooks, no stale outputs), and each one executes without an error cell at
+small settings. ``lrfcal report`` produces self-contained HTML with every section."""
+
+import json
+import re
+
+import nbformat
+import pytest
+from conftest import DATA, MODELS, ROOT
+
+from lrfcal import notebooks
+from lrfcal.report import REPORT_SECTIONS, ReportError, execute_notebook
+
+NB_DIR = ROOT / "notebooks"
+TIME_LIMIT = 300  # seconds per cell; a whole notebook here takes ~20-60 s
+
+
+def _strip(nb):
+    return [(c.cell_type, c.source) for c in nb.cells]
+
+
+@pytest.mark.parametrize("name", sorted(notebooks.ALL))
+def test_committed_notebook_is_current_and_has_no_outputs(name):
+    committed = nbformat.read(str(NB_DIR / f"{name}.ipynb"), as_version=4)
+    assert _strip(committed) == _strip(notebooks.ALL[name]()), (
+        f"notebooks/{name}.ipynb is stale: run `python -m lrfcal.notebooks`")
+    for cell in committed.cells:
+        if cell.cell_type == "code":
+            assert cell.outputs == [] and cell.execution_count is None
+
+
+def _no_errors(nb):
+    for i, cell in enumerate(nb.cells):
+        for out in cell.get("outputs", []):
+            assert out.get("output_type") != "error", f"cell {i}: {out.get('evalue')}"
+
+
+def test_voxtel2018_notebook_executes():
+    nb = notebooks.voxtel2018(n_points=30)
+    _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
+    images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
+    assert images >= 3  # Fig. 3, Fig. 4, and Figs. 6+7 side by side
+
+
+def test_kruapech2010_notebook_executes():
+    nb = notebooks.kruapech2010(chains=1, warmup=100, draws=100)
+    _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
+    text = json.dumps([c.get("outputs", []) for c in nb.cells])
+    assert "1.2142e-05" in text  # Table 1, first P_detector value, to K's 4 figures
+
+
+def test_accuracy_vs_time_notebook_reads_bench_tables(tmp_path):
+    (tmp_path / "root_solver.csv").write_text(
+        "newton_steps,seconds_per_solve,max_rel_error\n1,1e-7,1e-3\n4,2e-7,1e-10\n")
+    nb = notebooks.accuracy_vs_time(bench_dir=str(tmp_path))
+    _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
+    text = json.dumps([c.get("outputs", []) for c in nb.cells])
+    assert "1 trade-off plots" in text
+
+
+@pytest.fixture(scope="module")
+def small_posterior(tmp_path_factory):
+    import lrfcal
+
+    scene = lrfcal.load_scene(MODELS / "kruapech2010.toml")
+    obs = lrfcal.load_observations(DATA / "ref_a_kruapech_visibility.csv")
+    pri = lrfcal.load_priors(MODELS / "kruapech2010_priors.toml")
+    dt = lrfcal.calibrate(scene, obs, pri, chains=2, warmup=100, draws=100, progress=False,
+                          prior_draws=200)
+    path = tmp_path_factory.mktemp("post") / "post.nc"
+    lrfcal.write_posterior(dt, path)
+    return path
+
+
+def test_report_cli_writes_self_contained_html(small_posterior, tmp_path, capsys):
+    from lrfcal.cli import main
+
+    out = tmp_path / "report.html"
+    assert main(["report", str(small_posterior), "--out", str(out)]) == 0
+    html = out.read_text()
+    for heading in REPORT_SECTIONS:
+        assert heading in html, heading
+    assert len(re.findall(r"data:image/png;base64", html)) >= 8
+    assert "Traceback" not in html and "jp-OutputArea-output\" data-mime-type=\"application" \
+        "/vnd.jupyter.error" not in html
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_report_names_the_failing_cell(tmp_path):
+    nb = notebooks.calibration_report(posterior_path=str(tmp_path / "missing.nc"))
+    with pytest.raises(ReportError, match=r"cell \d+ .*failed"):
+        execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT))
+
+
+def test_report_cli_bad_input(tmp_path, capsys):
+    from lrfcal.cli import main
+
+    assert main(["report", str(tmp_path / "nope.nc"), "--out", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "nope.nc" in err
+    assert not (tmp_path / "r.html").exists()
