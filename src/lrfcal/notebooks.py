@@ -46,6 +46,8 @@ def _params_cell(params: dict):
 
 
 def _nb(cells, title: str):
+    for i, cell in enumerate(cells):
+        cell.id = f"cell-{i:02d}"  # stable ids: regenerating gives identical files
     nb = new_notebook(cells=cells)
     nb.metadata["kernelspec"] = {
         "name": "python3",
