@@ -12,6 +12,7 @@ import json
 import os
 
 import arviz as az
+import h5py
 import jax
 import numpy as np
 import pytest
@@ -50,7 +51,10 @@ ATTRS = {
     "sampler_settings",
     "gate",
 }
-SMALL = {"chains": 2, "warmup": 100, "draws": 100, "progress": False}
+# The reference run; the seed and trace tests repeat it (the same program: no new compile)
+NUTS_SETTINGS = {"chains": 2, "warmup": 200, "draws": 200, "progress": False}
+# Other data sets: a new program each, so they skip the MAP start (a compile of its own)
+SMALL = {"chains": 2, "warmup": 100, "draws": 100, "progress": False, "init_at_map": False}
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -74,9 +78,25 @@ def ref():
 
 
 @pytest.fixture(scope="module")
-def nuts(ref):
+def counted(ref):
+    """The reference NUTS run (seed 0), counting how often the model body runs."""
     scene, obs, priors, _ = ref
-    return calibrate(scene, obs, priors, chains=2, warmup=200, draws=200, seed=0, progress=False)
+    calls = []
+    original = model_module.log_model_range
+
+    def counting(*args, **kw):
+        calls.append(1)
+        return original(*args, **kw)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(model_module, "log_model_range", counting)
+        dt = calibrate(scene, obs, priors, seed=0, **NUTS_SETTINGS)
+    return dt, len(calls)
+
+
+@pytest.fixture(scope="module")
+def nuts(counted):
+    return counted[0]
 
 
 @pytest.fixture(scope="module")
@@ -94,23 +114,6 @@ def map_point(ref):
     res = run_map(build_problem(scene, obs, priors), seed=0)
     assert res.extra["converged"]
     return {k: v[0, 0] for k, v in res.draws.items()}
-
-
-@pytest.fixture(scope="module")
-def counted(ref):
-    """A 2x100x100 NUTS run (seed 0) that counts how often the model body runs."""
-    scene, obs, priors, _ = ref
-    calls = []
-    original = model_module.log_model_range
-
-    def counting(*args, **kw):
-        calls.append(1)
-        return original(*args, **kw)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(model_module, "log_model_range", counting)
-        dt = calibrate(scene, obs, priors, seed=0, **SMALL)
-    return dt, len(calls)
 
 
 def _flat(dt, var):
@@ -188,11 +191,11 @@ def test_map_lies_near_the_posterior_mode(nuts, map_point):
 
 
 # ------------------------------------------------------------------------------ (3) seeds
-def test_same_seed_same_numbers_other_seed_other_numbers(ref, counted):
+def test_same_seed_same_numbers_other_seed_other_numbers(ref, nuts):
     scene, obs, priors, _ = ref
-    first = counted[0]["posterior"]
-    again = calibrate(scene, obs, priors, seed=0, **SMALL)["posterior"]
-    other = calibrate(scene, obs, priors, seed=1, **SMALL)["posterior"]
+    first = nuts["posterior"]
+    again = calibrate(scene, obs, priors, seed=0, **NUTS_SETTINGS)["posterior"]
+    other = calibrate(scene, obs, priors, seed=1, **NUTS_SETTINGS)["posterior"]
     assert set(again.data_vars) == set(first.data_vars)
     for v in first.data_vars:
         np.testing.assert_array_equal(again[v].values, first[v].values, err_msg=v)
@@ -252,16 +255,24 @@ def test_write_posterior_replaces_an_existing_file_whole(nuts, emcee_dt, tmp_pat
         assert old.read(16) == b"not a posterior "
     assert sorted(os.listdir(tmp_path)) == ["post.nc"]
     assert read_posterior(out)["posterior"].sizes["draw"] == 600
-    write_posterior(nuts, out)  # a smaller or larger file: no stale bytes either way
-    back = read_posterior(out)
-    assert back["posterior"].sizes["draw"] == 200
+    write_posterior(nuts, out)  # now over a posterior file
     assert sorted(os.listdir(tmp_path)) == ["post.nc"]
+    with h5py.File(out, "r") as f:  # read the bytes on disk, not a cached handle
+        assert f["posterior"]["log_identified"].shape == (2, 200)
+
+
+def test_read_posterior_sees_a_replaced_file(nuts, emcee_dt, tmp_path):
+    out = tmp_path / "post.nc"
+    write_posterior(emcee_dt, out)
+    assert read_posterior(out)["posterior"].sizes["draw"] == 600
+    write_posterior(nuts, out)
+    assert read_posterior(out)["posterior"].sizes["draw"] == 200
 
 
 # ------------------------------------------------------------------------------ (5) traces
 def test_model_traces_are_bounded(counted):
     dt, n = counted
-    assert dt["posterior"].sizes["draw"] == 100
+    assert dt["posterior"].sizes["draw"] == 200
     # tracing (MAP, initialisation, the compiled sampling loop, the deterministic sites,
     # the prior and the log likelihood) is a fixed cost: not one trace per draw or step
     assert 1 <= n <= 20, n
@@ -309,4 +320,4 @@ def test_censored_only_and_trial_only_data(ref, simulated, which):
     assert np.all(np.isfinite(ll.values))
     x = _flat(dt, "log_identified")[:, 0]
     # the data speak: the identified product is well inside its prior range
-    assert abs(np.median(x) - truth["log_identified"]) < 1.0
+    assert abs(np.median(x) - truth["log_identified"]) < 0.5

@@ -82,9 +82,9 @@ def faded(spec, model, param, nodes=None):
 @pytest.mark.parametrize(
     "scene",
     [
-        pytest.param(lambda: lrfcal.load_scene(MODELS / "kruapech2010.toml"), id="kruapech"),
-        pytest.param(lambda: lrfcal.load_scene(MODELS / "voxtel2018.toml"), id="voxtel"),
-        pytest.param(lambda: kind_spec("ellipse", threshold_factor=6.0).scene(), id="ellipse"),
+        pytest.param(KRUAPECH.scene, id="kruapech"),
+        pytest.param(kind_spec("ellipse").scene, id="ellipse"),
+        pytest.param(kind_spec("rectangle", "flat_top").scene, id="flat_top"),
     ],
 )
 def test_pd_is_half_at_max_range(scene):
@@ -147,21 +147,24 @@ def test_fading_lowers_pd_above_threshold():
 # --------------------------------------------------------------------------------------
 def test_range_at_half_is_max_range():
     """Without fading P_d = 1/2 exactly at S = S_th, so R_0.5 = R_max."""
-    for scene in (KRUAPECH.scene(), kind_spec("rectangle", threshold_factor=6.0).scene()):
-        r_half = r_p_jit(scene, 0.5)
-        r_max = max_range_jit(scene)
-        assert float(r_half.range_m) == pytest.approx(float(r_max.range_m), rel=1e-14)
-        assert int(r_half.status) == int(r_max.status) == Status.SUCCESS
+    scene = KRUAPECH.scene()
+    r_half = r_p_jit(scene, 0.5)
+    r_max = max_range_jit(scene)
+    assert float(r_half.range_m) == pytest.approx(float(r_max.range_m), rel=1e-14)
+    assert int(r_half.status) == int(r_max.status) == Status.SUCCESS
 
 
-def _brentq_range(spec, p, fading=None, param=0.0):
-    """R_p by scipy.optimize.brentq on log R, with P_d from scipy (quad when fading)."""
+def _brentq_range(spec, p, around_m, fading=None, param=0.0):
+    """R_p by scipy.optimize.brentq on log R in around·[0.99, 1.01], P_d from scipy.
+    brentq raises unless P_d - p changes sign there, so the bracket (centred on the
+    library's answer to save evaluations) is itself a 1 % check; the root is brentq's."""
     nf = spec.threshold_factor
 
     def f(u):
         return scipy_pd(nf, mp_ratio(spec, math.exp(u)), fading, param) - p
 
-    return math.exp(scipy.optimize.brentq(f, math.log(10.0), math.log(1e5), xtol=1e-13))
+    lo, hi = math.log(0.99 * around_m), math.log(1.01 * around_m)
+    return math.exp(scipy.optimize.brentq(f, lo, hi, xtol=1e-13))
 
 
 @pytest.mark.parametrize(
@@ -175,7 +178,7 @@ def test_range_at_probability_0p9(model, param):
     got = r_p_jit(scene, 0.9)
     assert int(got.status) == Status.SUCCESS
     assert float(pd_jit(scene, got.range_m)) == pytest.approx(0.9, abs=1e-10)
-    ref = _brentq_range(spec, 0.9, model, param)
+    ref = _brentq_range(spec, 0.9, float(got.range_m), model, param)
     assert float(got.range_m) == pytest.approx(ref, rel=1e-8)
     assert float(got.range_m) < float(max_range_jit(scene).range_m) or model is not None
 

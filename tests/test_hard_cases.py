@@ -74,7 +74,8 @@ def check_rmax(spec, dtype, grad_keys=(), ref=None):
     step]). Returns R_max."""
     scene64 = spec.scene()
     scene = as_dtype(scene64, dtype)
-    ref = mp_root(spec) if ref is None else ref
+    if ref is None:
+        ref = mp_root(spec, guess_m=float(max_range_jit(scene64).range_m))
     got = max_range_jit(scene)
     assert got.range_m.dtype == dtype
     assert np.isfinite(float(got.range_m))
@@ -107,44 +108,50 @@ C = ("C", "C", 1.0)
 # --------------------------------------------------------------------------------------
 # F(R) = 1 - exp(-x), x = 2r²/(θR)², in log space.
 # --------------------------------------------------------------------------------------
-def _x_to_range(x: float, r=1.0, theta=0.5e-3) -> float:
-    return r * math.sqrt(2.0 / x) / theta
+def _log_range_for(log_x: float, r=1.0, theta=0.5e-3) -> float:
+    """log R at which x = 2r²/(θR)² equals e^{log_x} (log space: x may not be a float)."""
+    return math.log(r) + 0.5 * (math.log(2.0) - log_x) - math.log(theta)
 
 
-def _mp_log_f_and_slope(x: float):
+def _mp_log_f_and_slope(log_x: float):
     """log(1 - e^-x) and d/d log R of it (= -2x/(e^x - 1), x ∝ R^-2) in mpmath."""
     with mp.workdps(DPS):
-        x = mp.mpf(x)
+        x = mp.exp(mp.mpf(log_x))
         return mp.log(-mp.expm1(-x)), -2 * x / mp.expm1(x)
 
 
-def _check_log_f(dtype, xs):
+def _check_log_f(dtype, log_xs):
     spec = kind_spec("circle", alpha_per_km=0.0)
     scene = as_dtype(spec.scene(), dtype)
-    log_r = jnp.log(jnp.asarray([_x_to_range(x) for x in xs], dtype))
+    log_r = jnp.asarray([_log_range_for(lx) for lx in log_xs], dtype)
     log_f = np.asarray(log_fraction_jit(scene, log_r), np.float64)
     slope = np.asarray(log_f_slope_jit(scene, log_r), np.float64)
     assert np.all(np.isfinite(log_f)) and np.all(np.isfinite(slope))
     tiny = float(jnp.finfo(dtype).tiny)
-    for x, lf, sl in zip(xs, log_f, slope):
-        ref_f, ref_s = _mp_log_f_and_slope(x)
-        assert abs(lf - float(ref_f)) <= LOG_RTOL[dtype] * abs(float(ref_f)) + tiny, x
+    for lx, lf, sl in zip(log_xs, log_f, slope):
+        ref_f, ref_s = _mp_log_f_and_slope(lx)
+        assert abs(lf - float(ref_f)) <= LOG_RTOL[dtype] * abs(float(ref_f)) + tiny, lx
         s_tol = 1e-12 if dtype == jnp.float64 else 1e-5
-        assert abs(sl - float(ref_s)) <= s_tol * abs(float(ref_s)) + tiny, x
+        assert abs(sl - float(ref_s)) <= s_tol * abs(float(ref_s)) + tiny, lx
     return log_f, slope
+
+
+#: log x beyond the dtype's exp range: x itself under/overflows there.
+LOG_X_BEYOND = {jnp.float64: 750.0, jnp.float32: 100.0}
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_fraction_x_to_zero_far_beyond_r0(dtype):
     """x -> 0 (R ≫ R0): 1 - exp(-x) is 0 in floating point below x ≈ 1.1e-16, so a naive
     log F is -inf (and its gradient nan) far out. log1mexp keeps log F = log x - x/2 and
-    d log F/d log R -> -2; below x ≈ 2e-308 even x itself underflows, hence log space."""
-    xs = [1e-3, 1e-10, 1e-30] + ([1e-300] if dtype == jnp.float64 else [])
-    log_f, slope = _check_log_f(dtype, xs)
+    d log F/d log R -> -2; beyond x = e^-745 (e^-103 in float32) x itself underflows, so
+    the library switches to the series in log x (tested at e^-750 / e^-100)."""
+    log_xs = [math.log(1e-3), math.log(1e-10), math.log(1e-30), -LOG_X_BEYOND[dtype]]
+    log_f, slope = _check_log_f(dtype, log_xs)
     assert np.all(np.abs(slope + 2.0) <= 2e-3)
     if dtype == jnp.float64:  # gradient vs central differences in log R
         spec = kind_spec("circle", alpha_per_km=0.0).scene()
-        u = math.log(_x_to_range(1e-30))
+        u = _log_range_for(math.log(1e-30))
         h = 1e-6
         fd_slope = float(
             log_fraction_jit(spec, jnp.asarray(u + h)) - log_fraction_jit(spec, jnp.asarray(u - h))
@@ -157,9 +164,9 @@ def test_fraction_x_to_infinity_close_range(dtype):
     """x -> ∞ (R ≪ R0): log F = log1p(-e^-x) ≈ -e^-x, which 1 - exp(-x) rounds to 0;
     worse, e^{log x} overflows for log x > 709 (88 in float32) and the chain rule gives
     0·inf = nan. The result must be -e^-x to relative accuracy, then 0, with a finite
-    (zero) gradient."""
-    xs = [2.0, 40.0, 1e4, 1e30] + ([1e300] if dtype == jnp.float64 else [])
-    log_f, slope = _check_log_f(dtype, xs)
+    (zero) gradient (tested to x = e^750 / e^100)."""
+    log_xs = [math.log(2.0), math.log(40.0), math.log(1e4), math.log(1e30), LOG_X_BEYOND[dtype]]
+    log_f, slope = _check_log_f(dtype, log_xs)
     assert log_f[1] < 0  # -4.2e-18 is resolved, not rounded to 0
 
 
@@ -204,7 +211,8 @@ def test_gain_down_to_1e30(dtype, kind, alpha):
     """G = 1e-30: float32's G would be within 8 decades of underflow; working in log G
     keeps every digit. log G and d log G/d log R against mpmath."""
     spec = kind_spec(kind, alpha_per_km=alpha)
-    r30 = float(mp_root(spec.replace(th_J=spec.tx_J * 1e-30)))
+    spec30 = spec.replace(th_J=spec.tx_J * 1e-30)
+    r30 = float(mp_root(spec30, guess_m=float(max_range_jit(spec30.scene()).range_m)))
     scene = as_dtype(spec.scene(), dtype)
     log_g = float(log_gain_jit(scene, jnp.asarray(r30, dtype)))
     slope = float(log_g_slope_jit(scene, jnp.log(jnp.asarray(r30, dtype))))
@@ -271,15 +279,17 @@ def test_rmax_either_side_and_at_crossover(dtype, k):
     check_rmax(spec, dtype, grad_keys=(C, THETA, COS))
 
 
-def test_rmax_gradient_continuous_at_crossover():
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_rmax_gradient_continuous_at_crossover(dtype):
     """d log R/d log C = 1/s (s = |d log G/d log R| at the root) just below, at and
     just above √B (C·(1 ± 1e-4)) differ by O(1e-4)·|d²u/dt²| only; switching between
     the closed forms would jump from 1/(2 + 2σR) to 1/(4 + 2σR)."""
     spec = scene_at("ellipse", "gaussian", 0.1, 5e3, 1.0)
-    scene = spec.scene()
+    scene = as_dtype(spec.scene(), dtype)
 
     def elasticity(c):
-        s = lrfcal.with_params(scene, C=c)
+        # same leaf types as the scene (weak float64 / float32): no new compile
+        s = lrfcal.with_params(scene, C=c if dtype == jnp.float64 else jnp.asarray(c, dtype))
         g = float(max_range_grad_jit(s).params["C"])
         return g * c / float(max_range_jit(s).range_m)
 

@@ -11,7 +11,6 @@ also used by test_rmax.py, test_detection.py and test_hard_cases.py.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import tomllib
 
@@ -70,7 +69,7 @@ class Spec:
     ellipse_method: str | None = None
     waist_mm: float | None = None
     jitter_mrad: float | None = None
-    threshold_factor: float | None = None  # N_f, for detection probability
+    threshold_factor: float | None = 8.0  # N_f, for detection probability
     fading: str | None = None  # "lognormal" | "gamma"
     fading_param: float = 0.0  # σ_I² (lognormal) or M (gamma)
     fading_nodes: int | None = None
@@ -275,14 +274,25 @@ def mp_log_required(spec: Spec):
         return mp.log(mp.mpf(spec.th_J) / mp.mpf(spec.tx_J))
 
 
-@functools.cache
+_MP_ROOTS: dict = {}
+
+
 def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
     """R [m, mpf] with mp_log_gain(R) = log(S_th/S_tx) + log_offset, by mpmath.findroot.
 
     Solved for u = log R. Without a guess the root is bracketed by walking out from 1 m
     (G is strictly decreasing) and found by Anderson's bracketing method; with one,
-    by the secant method from it (the result is checked the same way: findroot verifies
-    |h| at the answer and raises otherwise)."""
+    by the secant method from it. The residual |h| at the answer is asserted below
+    1e-26, and G is strictly decreasing, so any guess (even the library's own answer)
+    only saves iterations: it cannot steer the result. Cached per (spec, offset).
+    """
+    key = (spec, log_offset)
+    if key not in _MP_ROOTS:
+        _MP_ROOTS[key] = _mp_root(spec, guess_m, log_offset)
+    return _MP_ROOTS[key]
+
+
+def _mp_root(spec: Spec, guess_m, log_offset):
     with mp_precision():
         target = mp_log_required(spec) + mp.mpf(log_offset)
 
@@ -291,7 +301,7 @@ def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
 
         if guess_m is not None:
             u0 = mp.log(mp.mpf(guess_m))
-            u = mp.findroot(h, (u0, u0 + mp.mpf(2) ** -45 * (1 + abs(u0))))
+            u = mp.findroot(h, (u0, u0 + mp.mpf(2) ** -60 * (1 + abs(u0))), verify=False)
         else:
             lo = hi = mp.mpf(0)
             step = mp.mpf(1)
@@ -301,8 +311,8 @@ def mp_root(spec: Spec, guess_m: float | None = None, log_offset: float = 0.0):
             else:
                 while h(lo) < 0:
                     hi, lo, step = lo, lo - step, 2 * step
-            u = mp.findroot(h, (lo, hi), solver="anderson")
-        assert abs(h(u)) < mp.mpf(10) ** (-DPS + 8)
+            u = mp.findroot(h, (lo, hi), solver="anderson", verify=False)
+        assert abs(h(u)) < mp.mpf(10) ** (-DPS + 8)  # the residual check (verify=False)
         return mp.exp(u)
 
 
@@ -513,16 +523,33 @@ def ellipse_reference():
 
 
 def test_ellipse_quadrature_vs_mpmath(ellipse_reference):
-    """a = 3b: the trapezoid rule on the periodic integrand converges geometrically; the
-    nearest singularity of ρ(ψ)² is at Im ψ = atanh(b/a) = 0.347, so 4n nodes on [0, 2π)
-    give ~exp(-4n·0.347): ~4e-10 at n = 16 (the default), ~1e-19 at n = 32. Assert
-    rel <= 1e-10 with 32 nodes on a quarter period and <= 1e-6 with the default 16."""
+    """a = 3b, w from 0.3b to 1e4 b: the library's fixed rule (effects/target.py) against
+    mpmath's adaptive quadrature of PHYSICS.md's polar form 1 - <exp(-2ρ(ψ)²/w²)>_ψ.
+    Its error is measured at round-off for n ≥ 10 nodes (target._ellipse_switch); we
+    assert rel <= 1e-10 with 32 nodes (the brief's bound) and <= 1e-12 with the default 16
+    and 1e-4 with 4 nodes (the documented worst case there is 1.5e-6)."""
     b, theta = 1.0, 0.5e-3
     ranges = np.array(ELLIPSE_W_OVER_B) * b / theta  # w = θR
-    for nodes, tol in ((32, 1e-10), (None, 1e-6)):
+    for nodes, tol in ((32, 1e-10), (None, 1e-12), (4, 1e-4)):
         spec = Spec(shape="ellipse", size=(3.0, b), alpha_per_km=None, ellipse_nodes=nodes)
         got = np.exp(_log_f(spec, ranges))
         assert rel_err(got, ellipse_reference) <= tol, nodes
+
+
+@pytest.mark.parametrize("b_over_a", [1e-2, 1e-4, 1e-6])
+def test_elongated_ellipse_vs_mpmath(b_over_a):
+    """A thin ellipse (a circle at grazing incidence: b = r cos φ). PHYSICS.md's polar
+    integrand has poles at Im ψ ≈ b/a, so a fixed trapezoid rule in ψ needs ≫ a/b nodes:
+    with 16 nodes it was off by 3e-3 at b/a = 0.1 and by factors of 1e2 to 3e4 at 1e-6 (the bug
+    this test pins). mpmath's reference splits [0, π/2] at (b/a)·10^k; w spans the
+    short axis, the long one and beyond. Default 16 nodes: rel <= 1e-12."""
+    a, theta = 1.0, 0.5e-3
+    w = np.array([0.3 * b_over_a, 3 * b_over_a, 0.03, 0.3, 1.0, 3.0, 30.0])
+    spec = Spec(shape="ellipse", size=(a, a * b_over_a), alpha_per_km=None)
+    got = np.exp(_log_f(spec, w / theta))
+    with mp.workdps(DPS):
+        ref = [mp_ellipse_fraction(a, a * b_over_a, mp.mpf(x) ** 2) for x in w]
+    assert rel_err(got, ref) <= 1e-12
 
 
 def test_ellipse_equal_area_exact_in_both_limits():
@@ -660,6 +687,19 @@ def test_no_atmosphere_equals_zero_extinction():
     assert not any(e.startswith("atmosphere") for e in without.scene().effects)
 
 
+def test_zero_waist_is_no_waist():
+    """w(R)² = w0² + (θR)²: a waist of exactly 0 mm gives the far-field beam, and the
+    gradient wrt w0 there is d log w²/dw0 = 2w0/w² = 0 (finite: log w0 is -inf)."""
+    base = kind_spec("ellipse")
+    ranges = jnp.asarray(PROPERTY_RANGES)
+    zero = base.replace(waist_mm=0.0).scene()
+    np.testing.assert_allclose(
+        log_gain_jit(zero, ranges), log_gain_jit(base.scene(), ranges), rtol=1e-15
+    )
+    grad = jit(jax.grad(lambda s: jnp.sum(lrfcal.log_gain(s, ranges))))(zero).params["waist_m"]
+    assert float(grad) == 0.0
+
+
 # ======================================================================================
 # Dynamic range: G down to 1e-30 against mpmath.
 # ======================================================================================
@@ -671,8 +711,9 @@ def test_gain_down_to_1e30_vs_mpmath(kind, beam, alpha_per_km):
     G agrees with mpmath to 1e-12 relative: log G ≈ -69 is accumulated with ~10 eps
     absolute error, i.e. ~1e-14 on G; nothing is formed in linear scale."""
     spec = kind_spec(kind, beam, alpha_per_km=alpha_per_km)
+    spec30 = spec.replace(th_J=spec.tx_J * 1e-30)
     with mp.workdps(DPS):
-        r30 = mp_root(spec.replace(th_J=spec.tx_J * 1e-30))
+        r30 = mp_root(spec30, guess_m=float(max_range_jit(spec30.scene()).range_m))
         ranges = [float(r30 * k) for k in (mp.mpf("0.5"), 1, 2)]
         ref = [mp.exp(mp_log_gain(spec, r)) for r in ranges]
     got = np.exp(np.asarray(log_gain_jit(spec.scene(), jnp.asarray(ranges))))

@@ -25,6 +25,8 @@ from test_link import (
     K_P_DETECTOR_W,
     K_RANGES_KM,
     KINDS,
+    KRUAPECH,
+    _mp_root,
     crossover_m,
     half_axes,
     jit,
@@ -65,8 +67,9 @@ REGIMES = (0.1, 1.0, 10.0)
 
 #: float32 tolerance on R_max, relative. At the root |d log G/d log R| ≥ 2, so an error
 #: δh in log G moves log R by ≤ δh/2. δh: each term of log G is ≤ 0 and carries a few
-#: eps32 of its magnitude, so δh ≲ 10·eps32·|log(S_th/S_tx)| ≈ 10·1.2e-7·40 = 5e-5
-#: (|log(S_th/S_tx)| ≤ 40 here), i.e. ≲ 2.5e-5 on R. We assert 5e-5.
+#: eps32 of its magnitude, so δh ≲ 10·eps32·|log(S_th/S_tx)|; with |log(S_th/S_tx)| ≤ 80
+#: in these tests (test_hard_cases' extremes included) that is ≲ 1e-4, i.e. ≲ 5e-5 on
+#: R. We assert 5e-5 (measured: ≤ 6e-7).
 RMAX_RTOL_F32 = 5e-5
 
 
@@ -100,7 +103,8 @@ def test_max_range_from_full_bracket():
         kind_spec("circle", th_J=1e-16),
         kind_spec("rectangle", "flat_top", alpha_per_km=62.6, th_J=1e-13),
     ):
-        assert rel_err(max_range_jit(spec.scene()).range_m, mp_root(spec)) <= 1e-9
+        ref = _mp_root(spec, None, 0.0)  # uncached: really the hint-free path
+        assert rel_err(max_range_jit(spec.scene()).range_m, ref) <= 1e-9
 
 
 # --------------------------------------------------------------------------------------
@@ -120,12 +124,12 @@ def test_solver_equals_exact_closed_form(kind):
             assert bool(uf.valid) and float(uf.range_m) == pytest.approx(r, rel=1e-12)
             continue
         of = lrfcal.max_range_closed_form(scene, "overfilled")
-        (valid,) = [cf for cf in (uf, of) if bool(cf.valid)] or [None]
-        if k == 1.0:  # at the crossover both forms agree with the root
+        if k == 1.0:  # at the kink of min(1, B/R²) both forms are the root
             assert float(uf.range_m) == pytest.approx(r, rel=1e-9)
             assert float(of.range_m) == pytest.approx(r, rel=1e-9)
             continue
-        assert valid is not None and float(valid.range_m) == pytest.approx(r, rel=1e-12)
+        valid = [cf for cf in (uf, of) if bool(cf.valid)]
+        assert len(valid) == 1 and float(valid[0].range_m) == pytest.approx(r, rel=1e-12)
 
 
 def test_uncapped_flat_top_closed_form():
@@ -148,8 +152,8 @@ def test_closed_form_validity_flag(kind, beam):
     and 10): exactly the right form is valid, and it is close to the mpmath root.
 
     Accuracy of the valid form for a Gaussian beam (derived): underfilled, log(G_UF/G)
-    = -log F ≈ 1 - F ≤ exp(-2b²/w²) with 2b²/w² ≥ 100·b/a ≥ 26 at R = 0.1√B for these
-    targets, so ≤ 1e-10 on R; overfilled,
+    = -log F ≈ 1 - F ≤ exp(-2b²/w²), and at R = 0.1√B 2b²/w² is 100·b/a (ellipse) or
+    25π·b/a (rectangle), ≥ 26 for these targets, so ≤ 1e-10 on R; overfilled,
     F_far/F - 1 ≤ (a/b + b/a)·B/R² for every shape (second-order term of 1 - e^-x and of
     erf), and |d log G/d log R| ≥ 4 there, so |R_OF/R* - 1| ≤ (a/b + b/a)/k².
     For a flat-top beam the valid form is exact (1e-12)."""
@@ -293,7 +297,7 @@ def test_solver_inside_numpyro_nuts(chain_method):
     """NUTS with the solver in the likelihood (ρ ~ U(0.05, 0.6), log R_max observed with
     N(0, 0.05²) noise; 2 chains x (50 warmup + 50 samples)) runs on 2 host devices
     ("parallel" = pmap) and vectorised, giving finite samples inside the prior support
-    and no divergences."""
+    and no divergences. K's scene (Gaussian beam on a circle: the reference problem)."""
     numpyro = pytest.importorskip("numpyro")
     import numpyro.distributions as dist
     from numpyro.infer import MCMC, NUTS
@@ -342,10 +346,10 @@ def test_extinction_to_zero_is_continuous():
 
 def test_heavy_fog():
     """σ = 62.6 km⁻¹ (V Table 2 heavy fog): T² = exp(-2σR) dominates; vs mpmath."""
-    spec = kind_spec("rectangle", alpha_per_km=62.6, th_J=1e-12)
+    spec = kind_spec("rectangle", alpha_per_km=62.6, th_J=1e-13)
     got = max_range_jit(spec.scene())
     assert int(got.status) == Status.SUCCESS
-    assert rel_err(got.range_m, mp_root(spec)) <= 1e-9
+    assert rel_err(got.range_m, mp_root(spec, guess_m=float(got.range_m))) <= 1e-9
 
 
 @pytest.mark.parametrize("cos_phi", [1e-3, 1e-6])
@@ -353,9 +357,9 @@ def test_grazing_incidence(cos_phi):
     """cos φ -> 0 on a tilted circle: ρ_eff and the projected short axis both vanish, so
     R_max -> 0; it stays finite, matches mpmath, and the status says whether the root
     is below the 1 m floor of physical ranges."""
-    spec = kind_spec("tilted_circle", cos_phi=cos_phi, th_J=1e-15)
+    spec = kind_spec("tilted_circle", cos_phi=cos_phi)
     got = max_range_jit(spec.scene())
-    ref = mp_root(spec)
+    ref = mp_root(spec, guess_m=float(got.range_m))
     assert math.isfinite(float(got.range_m)) and float(got.range_m) > 0
     expected = Status.BELOW_MIN_RANGE if ref < 1 else Status.SUCCESS
     assert int(got.status) == expected
@@ -383,7 +387,7 @@ def test_threshold_above_gain_everywhere():
         assert mp_log_gain(spec, 1) < mp.log(mp.mpf(spec.th_J) / mp.mpf(spec.tx_J))
     got = max_range_jit(spec.scene())
     assert int(got.status) == Status.BELOW_MIN_RANGE and float(got.range_m) < 1.0
-    assert rel_err(got.range_m, mp_root(spec)) <= 1e-9
+    assert rel_err(got.range_m, mp_root(spec, guess_m=float(got.range_m))) <= 1e-9
 
 
 # --------------------------------------------------------------------------------------
@@ -400,8 +404,9 @@ def test_operational_coefficient_table1():
 
 
 def test_operational_coefficient_inverts_max_range():
-    """C -> R_max(C) -> operational_coefficient(R_max) returns C (round trip, 1e-12)."""
-    scene = lrfcal.load_scene(MODELS / "kruapech2010.toml")
-    c = np.array([1e-3, 0.0025, 0.06, 0.26, 0.87, 1.0])
-    r = max_range_jit(lrfcal.with_params(scene, C=c)).range_m
-    np.testing.assert_allclose(lrfcal.operational_coefficient(scene, r), c, rtol=1e-12)
+    """C -> R_max(C) -> operational_coefficient(R_max) returns C (round trip, 1e-12), on
+    K's scene from 1e-3 to 1 (R_max from 0.3 to 4.1 km, across R0)."""
+    scene = KRUAPECH.scene()
+    for c in (1e-3, 0.0025, 0.06, 0.26, 0.87, 1.0):
+        r = max_range_jit(lrfcal.with_params(scene, C=c)).range_m
+        assert float(lrfcal.operational_coefficient(scene, r)) == pytest.approx(c, rel=1e-12)

@@ -626,8 +626,8 @@ def test_no_atmosphere_means_no_attenuation_traced(write):
     jh, ph = traced(hazy)
     jv, pv = traced(vacuum)
     assert sum(pv.values()) < sum(ph.values()), (pv, ph)
-    # The extended target has no other exp: the only one in the hazy program is T².
-    assert ph["exp"] == 1 and pv["exp"] == 0, (ph, pv)
+    # log T² = -2σR is added in log space from R itself: no exp anywhere.
+    assert ph["exp"] == 0 and pv["exp"] == 0, (ph, pv)
     assert ph["mul"] > pv["mul"]
     # One input leaf fewer (no extinction parameter at all) ...
     assert len(jv.jaxpr.invars) == len(jh.jaxpr.invars) - 1
@@ -638,8 +638,8 @@ def test_no_atmosphere_means_no_attenuation_traced(write):
     with pytest.raises(ValueError):
         _invar_of(vacuum, jv, "extinction_per_m")
     # The vacuum program is the hazy one minus exactly the attenuation term.
-    assert ph - pv == Counter({"mul": 2, "exp": 1, "sub": 1}) or ph - pv == Counter(
-        {"mul": 2, "exp": 1, "add": 1}
+    assert ph - pv == Counter({"mul": 2, "sub": 1}) or ph - pv == Counter(
+        {"mul": 2, "add": 1}
     ), ph - pv
     assert float(lrfcal.log_gain(vacuum, 1000.0)) > float(lrfcal.log_gain(hazy, 1000.0))
 

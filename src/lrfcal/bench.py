@@ -66,30 +66,43 @@ def _repo_file(rel: str) -> Path:
     return here if here.exists() else p
 
 
-def _median_time(fn: Callable[[], Any], repeats: int = 5, warmup: int = 1) -> float:
-    """Median wall time [s] of ``fn()`` over ``repeats`` calls, after ``warmup`` calls.
+def _median_time(
+    fn: Callable[[], Any], repeats: int = 5, warmup: int = 1, budget_s: float = 4.0
+) -> float:
+    """Median wall time [s] of one ``fn()`` call over ``repeats`` repeats, after ``warmup``.
 
     Every call is followed by :func:`jax.block_until_ready` on its result, so JAX's
-    asynchronous dispatch cannot hide work outside the timed region.
+    asynchronous dispatch cannot hide work outside the timed region. A repeat runs
+    ``fn`` enough times to last about 20 ms (timer and dispatch noise), and the number
+    of repeats drops (to 3 at least) when they would take longer than ``budget_s``.
     """
     import jax
 
-    for _ in range(warmup):
+    for _ in range(max(warmup, 1)):
+        t0 = time.perf_counter()
         jax.block_until_ready(fn())
+        one = time.perf_counter() - t0
+    number = max(1, math.ceil(0.02 / max(one, 1e-9)))
+    repeats = max(3, min(repeats, int(budget_s / max(one * number, 1e-9))))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
+        for _ in range(number):
+            jax.block_until_ready(fn())
+        times.append((time.perf_counter() - t0) / number)
     return statistics.median(times)
 
 
 def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
+    """Write via a temporary file beside ``path``, then :func:`os.replace` it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         write(Path(tmp))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual mode
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -602,7 +615,8 @@ def bench_ellipse(ctx: _Ctx) -> None:
     reps = 5
     r_np = np.geomspace(50.0, 20_000.0, n)
     r = jax.numpy.asarray(r_np)
-    r_err = np.geomspace(50.0, 20_000.0, n_err)
+    i_err = np.linspace(0, n - 1, n_err).round().astype(int)  # a subset: no recompile
+    r_err = r_np[i_err]
     log_gain = jax.jit(lrfcal.log_gain)
     max_range = jax.jit(lambda s: lrfcal.max_range(s).range_m)
     cos_phi = 1.0 / 3.0
@@ -655,7 +669,7 @@ def bench_ellipse(ctx: _Ctx) -> None:
     for method, k in configs:
         s = make(method, max(k, 1))
         t = _median_time(lambda s=s: log_gain(s, r), reps)
-        err = float(np.max(np.abs(np.asarray(log_gain(s, jax.numpy.asarray(r_err))) - g_ref)))
+        err = float(np.max(np.abs(np.asarray(log_gain(s, r))[i_err] - g_ref)))
         rm = float(max_range(s))
         if method == "quadrature" and k == 16:
             t_base = t
@@ -710,18 +724,62 @@ def bench_ellipse(ctx: _Ctx) -> None:
 # --------------------------------------------------------------------------------------
 # 4. Fading quadrature nodes for P_d.
 # --------------------------------------------------------------------------------------
+def _quad_detection_probability(scene, ranges) -> np.ndarray:
+    """P_d = E_u[Φ(N_f(u s - 1))] by adaptive scipy quadrature, independent of lrfcal's
+    node rules (only s = S/S_th comes from lrfcal's link budget)."""
+    from scipy import integrate, special, stats
+
+    import lrfcal
+    from lrfcal.link import log_required_gain
+
+    cfg, p = scene.config, _floats(scene)
+    nf = p["threshold_factor"]
+    ratio = np.exp(np.asarray(lrfcal.log_gain(scene, ranges) - log_required_gain(scene)))
+    out = []
+    for sr in ratio:
+        if cfg.fading == "lognormal":
+            s2 = math.log1p(p["scintillation_index"])
+            sd, mu = math.sqrt(s2), -0.5 * s2
+
+            def f(z, sr=sr, sd=sd, mu=mu):
+                return stats.norm.pdf(z) * special.ndtr(nf * (math.exp(mu + sd * z) * sr - 1))
+
+            z0 = (math.log(1.0 / sr) - mu) / sd
+            lo, hi = -40.0, 40.0
+            pts = sorted({min(max(z0, lo + 1), hi - 1), 0.0})
+        else:
+            m = float(cfg.speckle_modes)
+            law = stats.gamma(m, scale=1.0 / m)
+
+            def f(u, sr=sr, law=law):
+                return law.pdf(u) * special.ndtr(nf * (u * sr - 1))
+
+            lo, hi = 0.0, float(law.isf(1e-18))
+            pts = sorted({min(1.0 / sr, 0.5 * hi), 1.0})
+        val = 0.0
+        edges = [lo, *pts, hi]
+        for a, b in zip(edges[:-1], edges[1:]):
+            if b > a:
+                val += integrate.quad(f, a, b, epsabs=1e-15, epsrel=1e-13, limit=200)[0]
+        out.append(val)
+    return np.asarray(out)
+
+
 def bench_fading(ctx: _Ctx) -> None:
     import jax
     import jax.numpy as jnp
 
     import lrfcal
 
-    n = 50_000 if ctx.quick else 200_000
+    n = 10_000 if ctx.quick else 20_000
+    n_quad = 60  # ranges with an independent scipy.integrate.quad reference
     reps = 7
     doc0 = tomllib.loads(_repo_file("models/vehicle_side.toml").read_text(encoding="utf-8"))
     base = lrfcal.parse_scene(doc0, "models/vehicle_side.toml")
     r_max = float(lrfcal.max_range(base).range_m)
     r = jnp.asarray(np.geomspace(0.3 * r_max, 2.0 * r_max, n))
+    i_quad = np.linspace(0, n - 1, n_quad).round().astype(int)  # a subset: no recompile
+    r_quad = r[i_quad]
     pd = jax.jit(lrfcal.detection_probability)
     r90 = jax.jit(lambda s: lrfcal.range_at_probability(s, 0.9).range_m)
 
@@ -740,19 +798,22 @@ def bench_fading(ctx: _Ctx) -> None:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             p_ref = np.asarray(pd(ref, r))
-            r90_ref = float("nan") if ctx.quick else float(r90(ref))
+            r90_ref = None if ctx.quick else float(r90(ref))
         if caught:
             msgs = sorted({str(w.message) for w in caught})
             ctx.notes.append(
                 f"fading_nodes: building the 128-node {model} reference raised "
                 f"{len(caught)} warning(s): {'; '.join(msgs)}"
             )
-        t_ref = _median_time(lambda ref=ref: pd(ref, r), reps)
+        # The reference's own time is only informative; quick mode skips it.
+        t_ref = None if ctx.quick else _median_time(lambda ref=ref: pd(ref, r), reps)
+        p_quad = _quad_detection_probability(ref, r_quad)
         sub = []
         t_default = None
         for k in (4, 8, 16, 32, 64):
             s = make(model, k)
-            t = _median_time(lambda s=s: pd(s, r), reps)
+            t = _median_time(lambda s=s: pd(s, r), reps, budget_s=2.0)
+            p_k = np.asarray(pd(s, r))
             if k == 16:
                 t_default = t
             sub.append(
@@ -762,10 +823,9 @@ def bench_fading(ctx: _Ctx) -> None:
                     "n_ranges": n,
                     "seconds": t,
                     "ns_per_eval": 1e9 * t / n,
-                    "max_abs_dPd": float(np.max(np.abs(np.asarray(pd(s, r)) - p_ref))),
-                    "r90_rel_err": (
-                        float("nan") if ctx.quick else abs(float(r90(s)) - r90_ref) / r90_ref
-                    ),
+                    "max_abs_dPd": float(np.max(np.abs(p_k - p_ref))),
+                    "max_abs_dPd_quad": float(np.max(np.abs(p_k[i_quad] - p_quad))),
+                    "r90_rel_err": (None if ctx.quick else abs(float(r90(s)) - r90_ref) / r90_ref),
                 }
             )
         sub.append(
@@ -774,13 +834,14 @@ def bench_fading(ctx: _Ctx) -> None:
                 "nodes": "128 (ref)",
                 "n_ranges": n,
                 "seconds": t_ref,
-                "ns_per_eval": 1e9 * t_ref / n,
+                "ns_per_eval": None if t_ref is None else 1e9 * t_ref / n,
                 "max_abs_dPd": 0.0,
-                "r90_rel_err": float("nan") if ctx.quick else 0.0,
+                "max_abs_dPd_quad": float(np.max(np.abs(p_ref[i_quad] - p_quad))),
+                "r90_rel_err": None if ctx.quick else 0.0,
             }
         )
         for row in sub:
-            row["x_time_default16"] = row["seconds"] / t_default
+            row["x_time_default16"] = None if row["seconds"] is None else row["seconds"] / t_default
         series[model] = (
             [row["ns_per_eval"] for row in sub[:-1]],
             [row["max_abs_dPd"] for row in sub[:-1]],
@@ -791,15 +852,17 @@ def bench_fading(ctx: _Ctx) -> None:
     _print_table(
         "fading_nodes",
         f"detection_probability of models/vehicle_side.toml on {n:.0e} ranges "
-        f"({0.3 * r_max:.0f}-{2 * r_max:.0f} m; median of {reps}); error vs 128 nodes: "
-        "max |ΔP_d| and the rel. error of R at P_d = 0.9 (full mode only: each node count "
-        "compiles the nested solver); time ratio vs the default 16 nodes",
+        f"({0.3 * r_max:.0f}-{2 * r_max:.0f} m; median of {reps}); error: max |ΔP_d| vs "
+        f"128 nodes (all ranges) and vs scipy.integrate.quad ({n_quad} ranges), rel. "
+        "error of R at P_d = 0.9 vs 128 nodes (full mode only: each node count compiles "
+        "the nested solver); time ratio vs the default 16 nodes",
         [
             ("fading", "fading", "s"),
             ("nodes", "nodes", ""),
             ("ns_per_eval", "ns/eval", ".1f"),
             ("x_time_default16", "x time(16)", ".2f"),
-            ("max_abs_dPd", "max|dP_d|", ".1e"),
+            ("max_abs_dPd", "max|dP_d| v128", ".1e"),
+            ("max_abs_dPd_quad", "max|dP_d| vquad", ".1e"),
             ("r90_rel_err", "R_0.9 rel err", ".1e"),
         ],
         rows,

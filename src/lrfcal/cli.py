@@ -42,8 +42,8 @@ def _positive(name):
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: not a number: {text!r}") from None
-        if not v >= 0:
-            raise argparse.ArgumentTypeError(f"{name}: must be >= 0, got {text}")
+        if not (v >= 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name}: must be finite and >= 0, got {text}")
         return v
 
     return conv
@@ -64,6 +64,8 @@ def _scene_with_atmosphere(args):
 
 # ------------------------------------------------------------------------------ range
 def cmd_range(args) -> int:
+    if args.pd is not None and not 0.0 < args.pd < 1.0:
+        raise UserError(f"--pd: must be in (0, 1), got {args.pd}")
     _setup_jax()
 
     scene = _scene_with_atmosphere(args)
@@ -193,7 +195,7 @@ def cmd_simulate(args) -> int:
         conds = parse_conditions(args.conditions) if args.conditions else None
     except ValueError as e:
         raise UserError(str(e)) from None
-    trials = [float(x) for x in args.trials.split(",")] if args.trials else None
+    trials = _float_list("--trials", args.trials.split(","), positive=True) if args.trials else None
     rows, tr = simulate(
         scene,
         args.n,
@@ -295,8 +297,14 @@ def cmd_report(args) -> int:
         raise UserError(f"--out: {args.out}: expected an .html file")
     print(f"running the calibration-report notebook on {post} ...", file=sys.stderr)
     try:
-        render_report(post.resolve(), args.out, scene_path=args.scene, data_path=args.data,
-                      priors_path=args.priors, timeout=args.timeout)
+        render_report(
+            post.resolve(),
+            args.out,
+            scene_path=args.scene,
+            data_path=args.data,
+            priors_path=args.priors,
+            timeout=args.timeout,
+        )
     except ReportError as e:
         print(f"error: report notebook: {e}", file=sys.stderr)
         return 1
@@ -311,8 +319,15 @@ def cmd_sbc(args) -> int:
     _setup_jax()
     from lrfcal.sbc import run_sbc_cli
 
-    return run_sbc_cli(args.scene, args.n_sims, args.priors, args.seed, Path(args.out),
-                       args.draws, not args.no_progress)
+    return run_sbc_cli(
+        args.scene,
+        args.n_sims,
+        args.priors,
+        args.seed,
+        Path(args.out),
+        args.draws,
+        not args.no_progress,
+    )
 
 
 # ------------------------------------------------------------------------------ bench

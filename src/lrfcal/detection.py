@@ -126,7 +126,8 @@ def _faded_probability(scene: Scene, nf, ratio):
         sd_safe = jnp.where(strong[..., None], sd_log, 1.0)
         survival = norm_cdf(-(jnp.log(t_safe) + 0.5 * s2) / sd_safe)
     noise_side = jnp.sum(wz * jnp.where(pos, survival, 1.0), axis=-1)
-    return jnp.where(strong, noise_side, fading_side)
+    # the weights sum to 1 only to round-off: keep P_d a probability
+    return jnp.clip(jnp.where(strong, noise_side, fading_side), 0.0, 1.0)
 
 
 def detection_probability_at_ratio(scene: Scene, ratio):

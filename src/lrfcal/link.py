@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from lrfcal.effects.atmosphere import extinction_per_m
 from lrfcal.effects.orientation import log_effective_reflectance
 from lrfcal.effects.receiver import log_collection_constant, log_threshold
-from lrfcal.effects.target import log_fraction_on_target
+from lrfcal.effects.target import fraction_on_target, log_fraction_on_target
 from lrfcal.scene import Scene
 
 __all__ = [
@@ -46,16 +46,24 @@ def log_range_independent_gain(scene: Scene):
     return out
 
 
-def log_gain_at_log_range(scene: Scene, log_r):
-    """log G at log R [log m]; the solver's working form."""
-    out = log_range_independent_gain(scene) - 2.0 * log_r
-    log_f = log_fraction_on_target(scene, log_r)
-    if log_f is not None:
-        out = out + log_f
+def _log_gain(scene: Scene, r, log_r):
+    f = fraction_on_target(scene, r)
+    if f is not None:  # one log for F(R)·Ω(R)R²/R²: the hot path
+        out = log_range_independent_gain(scene) + jnp.log(f / jnp.square(r))
+    else:
+        out = log_range_independent_gain(scene) - 2.0 * log_r
+        log_f = log_fraction_on_target(scene, log_r)
+        if log_f is not None:
+            out = out + log_f
     sigma = extinction_per_m(scene)
     if sigma is not None:
-        out = out - 2.0 * sigma * jnp.exp(log_r)  # T² = exp(-2σR), K(11)
+        out = out - 2.0 * sigma * r  # T² = exp(-2σR), K(11)
     return out
+
+
+def log_gain_at_log_range(scene: Scene, log_r):
+    """log G at log R [log m]; the solver's working form."""
+    return _log_gain(scene, jnp.exp(log_r), log_r)
 
 
 def log_gain(scene: Scene, range_m):
@@ -63,7 +71,7 @@ def log_gain(scene: Scene, range_m):
     r = jnp.asarray(range_m)
     if not jnp.issubdtype(r.dtype, jnp.floating):
         r = r.astype(jnp.result_type(float))
-    return log_gain_at_log_range(scene, jnp.log(r))
+    return _log_gain(scene, r, jnp.log(r))
 
 
 def link_gain(scene: Scene, range_m):

@@ -46,7 +46,14 @@ import numpy as np
 import scipy.stats
 
 from lrfcal.data import KIND_POINT, Observations
-from lrfcal.inference.model import PHYSICAL, Problem, build_problem, log_model_range, model
+from lrfcal.inference.model import (
+    PHYSICAL,
+    Problem,
+    build_problem,
+    log_model_range,
+    model,
+    row_values,
+)
 from lrfcal.inference.priors import Prior
 from lrfcal.rmax import Status
 from lrfcal.scene import Scene
@@ -167,6 +174,8 @@ def simultaneous_band(
     lo_c = scipy.stats.binom.ppf(gamma / 2.0, n_sims, z)
     hi_c = scipy.stats.binom.ppf(1.0 - gamma / 2.0, n_sims, z)
     return {
+        "n_sims": n_sims,
+        "n_draws": n_draws,
         "z": z,
         "lower": lo_c / n_sims - z,
         "upper": hi_c / n_sims - z,
@@ -182,6 +191,11 @@ def uniformity_report(ranks, n_draws: int, band: dict | None = None, bins=None) 
     """Chi-square p-value, max |ECDF difference| and whether it stays inside the band."""
     ranks = np.asarray(ranks, dtype=np.int64).ravel()
     band = band or simultaneous_band(ranks.size, n_draws)
+    if (band["n_sims"], band["n_draws"]) != (ranks.size, n_draws):
+        raise ValueError(
+            f"band is for N = {band['n_sims']}, L = {band['n_draws']}; "
+            f"the ranks have N = {ranks.size}, L = {n_draws}"
+        )
     chi = chi2_uniformity(ranks, n_draws, bins)
     z, diff = ecdf_difference(ranks, n_draws)
     counts = np.rint((diff + z) * ranks.size)
@@ -217,9 +231,10 @@ def _group_labels(priors: Mapping[str, Prior], groups) -> dict[str, tuple[str, .
 def _template_observations(labels: dict[str, tuple[str, ...]], n: int) -> Observations:
     """Point rows, ``n`` per combination of labels; placeholder ranges of 1 km."""
     cols = list(labels)
-    cells = list(itertools.product(*(range(len(labels[c])) for c in cols))) or [()]
-    codes = np.array([cell for cell in cells for _ in range(n)], np.int32).reshape(-1, len(cols))
-    m = codes.shape[0]
+    cells = list(itertools.product(*(range(len(labels[c])) for c in cols)))  # [()] if none
+    codes = np.array([cell for cell in cells for _ in range(n)], np.int32)
+    m = len(cells) * n
+    codes = codes.reshape(m, len(cols))
     nan = np.full(m, np.nan)
     return Observations(
         kind=np.full(m, KIND_POINT, np.int32),
@@ -239,9 +254,8 @@ def _template_observations(labels: dict[str, tuple[str, ...]], n: int) -> Observ
 def _rank_targets(problem: Problem) -> list[tuple[str, str, int | None]]:
     """(label, site, index) for every ranked quantity."""
     out: list[tuple[str, str, int | None]] = []
-    if problem.group("C") is None and problem.group("rho") is None:
-        if problem.group("cos_phi") is None:
-            out.append(("log_identified", "log_identified", None))
+    if all(problem.group(k) is None for k in ("C", "rho", "cos_phi")):
+        out.append(("log_identified", "log_identified", None))  # per row otherwise
     for name in PHYSICAL:
         if name not in problem.priors:
             continue
@@ -280,12 +294,17 @@ class SBCResult:
     band: dict
 
 
-def _nuts_fn(problem: Problem, *, chains, warmup, per_chain, thin, target_accept, sites):
+def _nuts_fn(
+    problem: Problem, *, chains, warmup, per_chain, thin, target_accept, sites, init_at_map=True
+):
     """One jitted function (key, max_range_m) -> (draws, divergences, accept, map_ok)."""
     import optimistix as optx
     from jax.flatten_util import ravel_pytree
+    from numpyro import handlers
+    from numpyro.distributions.transforms import biject_to
     from numpyro.infer.hmc import hmc
-    from numpyro.infer.util import initialize_model
+    from numpyro.infer.initialization import init_to_uniform
+    from numpyro.infer.util import constrain_fn, potential_energy
 
     obs0 = problem.obs
 
@@ -293,10 +312,26 @@ def _nuts_fn(problem: Problem, *, chains, warmup, per_chain, thin, target_accept
         obs = dataclasses.replace(obs0, max_range_m=max_range_m)
         model(dataclasses.replace(problem, obs=obs))
 
-    y0 = jnp.asarray(obs0.max_range_m)
-    info = initialize_model(jax.random.PRNGKey(0), dyn_model, model_args=(y0,), dynamic_args=True)
-    proto, unravel = ravel_pytree(info.param_info.z)
-    pot_gen, post_gen = info.potential_fn, info.postprocess_fn
+    # Unconstrained prototype: shapes from an abstract trace of the model.
+    def unconstrained(y):
+        seeded = handlers.seed(dyn_model, 0)
+        tr = handlers.trace(handlers.substitute(seeded, substitute_fn=init_to_uniform)).get_trace(y)
+        return {
+            name: biject_to(site["fn"].support).inv(site["value"])
+            for name, site in tr.items()
+            if site["type"] == "sample" and not site["is_observed"]
+        }
+
+    shapes = jax.eval_shape(unconstrained, jnp.asarray(obs0.max_range_m))
+    z0 = {k: jnp.zeros(v.shape, v.dtype) for k, v in shapes.items()}
+    proto, unravel = ravel_pytree(z0)
+
+    def pot_gen(y):
+        return lambda z: potential_energy(dyn_model, (y,), {}, z)
+
+    def post_gen(y):
+        return lambda z: constrain_fn(dyn_model, (y,), {}, z, return_deterministic=True)
+
     init_kernel, sample_kernel = hmc(potential_fn_gen=pot_gen, algo="NUTS")
     solver = optx.BFGS(rtol=1e-10, atol=1e-10)
 
@@ -304,11 +339,14 @@ def _nuts_fn(problem: Problem, *, chains, warmup, per_chain, thin, target_accept
         k_init, k_chain = jax.random.split(key)
         pot = pot_gen(y)
         x_start = jax.random.uniform(k_init, proto.shape, proto.dtype, -0.5, 0.5)
-        sol = optx.minimise(
-            lambda x, _: pot(unravel(x)), solver, x_start, max_steps=500, throw=False
-        )
-        ok = (sol.result == optx.RESULTS.successful) & jnp.isfinite(pot(unravel(sol.value)))
-        x_init = jnp.where(ok, sol.value, x_start)
+        if init_at_map:
+            sol = optx.minimise(
+                lambda x, _: pot(unravel(x)), solver, x_start, max_steps=500, throw=False
+            )
+            ok = (sol.result == optx.RESULTS.successful) & jnp.isfinite(pot(unravel(sol.value)))
+            x_init = jnp.where(ok, sol.value, x_start)
+        else:
+            ok, x_init = jnp.asarray(False), x_start
 
         def one_chain(k):
             state = init_kernel(
@@ -320,17 +358,15 @@ def _nuts_fn(problem: Problem, *, chains, warmup, per_chain, thin, target_accept
                 rng_key=k,
             )
 
+            # One loop over warmup and sampling (one copy of the NUTS step to compile);
+            # the warmup steps and all but every thin-th step are dropped afterwards.
             def step(s, _):
-                return sample_kernel(s, model_args=(y,))
-
-            state = jax.lax.fori_loop(0, warmup, lambda i, s: step(s, None), state)
-
-            def keep(s, _):
-                s = jax.lax.fori_loop(0, thin, lambda i, ss: step(ss, None), s)
+                s = sample_kernel(s, model_args=(y,))
                 return s, (s.z, s.diverging, s.accept_prob)
 
-            _, (zs, div, acc) = jax.lax.scan(keep, state, None, length=per_chain)
-            return zs, div, acc
+            _, out = jax.lax.scan(step, state, None, length=warmup + per_chain * thin)
+            keep = slice(warmup + thin - 1, None, thin)
+            return jax.tree.map(lambda a: a[keep], out)
 
         zs, div, acc = jax.lax.map(one_chain, jax.random.split(k_chain, chains))
         cons = jax.vmap(jax.vmap(post_gen(y)))(zs)
@@ -386,9 +422,9 @@ def run_sbc(
 
     key = jax.random.PRNGKey(seed)
     k_prior, k_fit = jax.random.split(key)
-    prior = Predictive(
-        lambda: model(problem, ridge=False), num_samples=n_sims, return_sites=sites
-    )(k_prior)
+    prior = Predictive(lambda: model(problem, ridge=False), num_samples=n_sims, return_sites=sites)(
+        k_prior
+    )
     prior = {k: np.asarray(v) for k, v in prior.items()}
 
     # Simulated observations: R_max at the true values, log-normal scatter.
@@ -398,8 +434,6 @@ def run_sbc(
     @jax.jit
     @jax.vmap
     def true_range(vals):
-        from lrfcal.inference.model import row_values
-
         return log_model_range(problem, row_values(problem, vals), pt)
 
     u_true, status = true_range({k: jnp.asarray(prior[k]) for k in free})
@@ -426,7 +460,8 @@ def run_sbc(
     ranks = {lab: [] for lab, _, _ in targets}
     truths = {lab: [] for lab, _, _ in targets}
     sims, divs, accs, map_ok, fit_secs, nonfinite = [], [], [], [], [], 0
-    t_compile = t_first = None
+    t_first = None
+    t_setup = time.perf_counter() - t_start
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -468,8 +503,7 @@ def run_sbc(
     n_ok = len(sims)
     band = simultaneous_band(n_ok, n_draws, seed=seed)
     report = {lab: uniformity_report(ranks_a[lab], n_draws, band, bins) for lab in ranks_a}
-    t_compile = t_first
-    later = (wall - t_first) / max(n_ok - 1, 1) if n_ok > 1 else t_first
+    later = float(np.mean(fit_secs[1:])) if n_ok > 1 else t_first
     summary = {
         "scene": scene.config.name,
         "scene_path": scene.config.source_path,
@@ -492,7 +526,8 @@ def run_sbc(
         "map_start_failed": int(np.sum(~np.asarray(map_ok))),
         "mean_accept_prob": float(np.mean(accs)),
         "wall_seconds": wall,
-        "first_fit_seconds_incl_compile": t_compile,
+        "setup_seconds": t_setup,
+        "first_fit_seconds_incl_compile": t_first,
         "seconds_per_sim_after_first": later,
         "fit_seconds": [round(x, 3) for x in fit_secs],
         "band": {
@@ -519,9 +554,7 @@ def run_sbc(
 # ---------------------------------------------------------------------- reporting
 def plot_ecdf_differences(result: SBCResult, params: list[str] | None = None):
     """ECDF-difference curves with the simultaneous band; a matplotlib Figure."""
-    from lrfcal import plots  # noqa: F401 - picks the Agg backend unless one is set
-
-    import matplotlib.pyplot as plt
+    from lrfcal.plots import plt  # lrfcal.plots picks Agg unless a backend is set
 
     if params is None:
         params = [
@@ -571,7 +604,8 @@ def format_table(result: SBCResult) -> str:
         f"SBC {s['scene']}: {s['n_fitted']} of {s['n_sims']} simulations fitted, "
         f"L = {s['draws']} draws ({s['chains']} chains x {s['warmup']} warmup, thin "
         f"{s['thin']}), {s['rows']} rows each",
-        f"{'parameter':<{w}}  {'chi2 p':>8}  {'max|dECDF|':>10}  inside {s['band']['level']:.0%} band",
+        f"{'parameter':<{w}}  {'chi2 p':>8}  {'max|dECDF|':>10}  "
+        f"inside {s['band']['level']:.0%} band",
     ]
     for p, r in s["parameters"].items():
         lines.append(
@@ -584,31 +618,17 @@ def format_table(result: SBCResult) -> str:
         f"skipped (no valid R_max at the truth): {s['n_skipped_invalid_truth']}"
     )
     lines.append(
-        f"wall time {s['wall_seconds']:.1f} s (first fit incl. compile "
-        f"{s['first_fit_seconds_incl_compile']:.1f} s, then "
+        f"wall time {s['wall_seconds']:.1f} s (set-up {s['setup_seconds']:.1f} s, first fit "
+        f"incl. compile {s['first_fit_seconds_incl_compile']:.1f} s, then "
         f"{s['seconds_per_sim_after_first']:.2f} s/sim)"
     )
     return "\n".join(lines)
 
 
-def _atomic_write(path: Path, data: str | bytes) -> None:
-    import os
-    import tempfile
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_sbc_outputs(result: SBCResult, out: str | Path) -> dict[str, Path]:
     """Write ``sbc_ranks.csv``, ``sbc_summary.json`` and ``sbc_ecdf.png`` into ``out``
     (each atomically). Returns their paths."""
+    from lrfcal._io import atomic_text
     from lrfcal.plots import save_figure
 
     out = Path(out)
@@ -632,8 +652,8 @@ def write_sbc_outputs(result: SBCResult, out: str | Path) -> dict[str, Path]:
         "summary": out / "sbc_summary.json",
         "plot": out / "sbc_ecdf.png",
     }
-    _atomic_write(paths["ranks"], buf.getvalue())
-    _atomic_write(paths["summary"], json.dumps(_jsonable(result.summary), indent=2) + "\n")
+    atomic_text(paths["ranks"], buf.getvalue())
+    atomic_text(paths["summary"], json.dumps(_jsonable(result.summary), indent=2) + "\n")
     save_figure(plot_ecdf_differences(result), paths["plot"])
     return paths
 
@@ -676,14 +696,15 @@ def run_sbc_cli(
     parameter outside its band is a finding, not an error), 2 for bad arguments.
     SceneError/PriorError/CalibrationError propagate to the CLI's handler.
     """
+    jax.config.update("jax_enable_x64", True)  # as every lrfcal command (a no-op if set)
     import lrfcal
     from lrfcal.inference.priors import load_priors
 
-    if n_sims < 2:
-        print(f"error: --n-sims: need at least 2 simulations, got {n_sims}", file=sys.stderr)
+    if n_sims < 1:
+        print(f"error: --n-sims: must be >= 1, got {n_sims}", file=sys.stderr)
         return 2
     if draws < 2:
-        print(f"error: --draws: need at least 2 posterior draws, got {draws}", file=sys.stderr)
+        print(f"error: --draws: must be >= 2 (one per chain), got {draws}", file=sys.stderr)
         return 2
     scene = lrfcal.load_scene(scene_path)
     priors = load_priors(priors_path) if priors_path else _scene_priors(scene)

@@ -19,9 +19,21 @@ def far_field_divergence_sq(scene):
     return th2
 
 
+def beam_radius_sq(scene, r):
+    """w_eff(R)² [m²] for R [m], by products (the forward model's fast path)."""
+    w2 = far_field_divergence_sq(scene) * jnp.square(r)
+    if scene.config.waist:
+        w2 = w2 + jnp.square(scene.params["waist_m"])
+    return w2
+
+
 def log_beam_radius_sq(scene, log_r):
     """log w_eff(R)² for log R [log m]; stable for any R (logaddexp with the waist)."""
     log_far = jnp.log(far_field_divergence_sq(scene)) + 2.0 * log_r
     if scene.config.waist:
-        return jnp.logaddexp(2.0 * jnp.log(scene.params["waist_m"]), log_far)
+        # w0 = 0 is allowed: log w0² = -inf there, with a zero (not 0·inf = nan) gradient
+        w0 = scene.params["waist_m"]
+        pos = w0 > 0
+        log_w0_sq = jnp.where(pos, 2.0 * jnp.log(jnp.where(pos, w0, 1.0)), -jnp.inf)
+        return jnp.logaddexp(log_w0_sq, log_far)
     return log_far

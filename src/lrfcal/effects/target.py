@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy import special as jsp_special
 
-from lrfcal.effects.beam import log_beam_radius_sq
+from lrfcal.effects.beam import beam_radius_sq, log_beam_radius_sq
 from lrfcal.special import log1mexp, log_erf
 
 
@@ -178,27 +179,69 @@ def _log_ellipse_quadrature(a, b, log_w2, n: int):
     return jnp.where(near, log_near, log_far)
 
 
-def log_fraction_on_target(scene, log_r):
-    """log F(R) for log R [log m]. Returns None for an extended target (F = 1)."""
+def fraction_on_target(scene, r):
+    """F(R) itself for R [m], where a closed form exists and no log is needed: the
+    Gaussian beam on a circle, an equal-area ellipse or a rectangle. None otherwise
+    (extended target, flat-top beam, quadrature ellipse: see
+    :func:`log_fraction_on_target`). The link folds it into one log with Ω(R), so the
+    hot path costs two transcendental calls (expm1, log) per range.
+
+    ``1 - e^{-x}`` is formed as ``-expm1(-x)`` (exact in relative terms for small x),
+    with x capped at 50 (beyond, F is 1 to round-off and its gradient 0). x could only
+    underflow ~1e150 target radii away.
+    """
     cfg, p = scene.config, scene.params
-    if cfg.shape == "extended":
+    if cfg.shape == "extended" or cfg.beam != "gaussian":
         return None
-    log_w2 = log_beam_radius_sq(scene, log_r)
-    if cfg.beam == "flat_top":
-        log_f = jnp.log(projected_area(scene)) - math.log(math.pi) - log_w2
-        return jnp.minimum(log_f, 0.0) if cfg.flat_top_cap else log_f
     if cfg.shape == "rectangle":
         a, b = _rect_half(scene)
-        half_log_w2 = 0.5 * log_w2
+        inv_w = jax.lax.rsqrt(beam_radius_sq(scene, r))
+        return jsp_special.erf(math.sqrt(2.0) * a * inv_w) * jsp_special.erf(
+            math.sqrt(2.0) * b * inv_w
+        )
+    ax = _ellipse_axes(scene)
+    if ax is None:  # untilted circle, K(18)
+        x = 2.0 * jnp.square(p["radius_m"]) / beam_radius_sq(scene, r)
+    elif cfg.ellipse_method == "equal_area":
+        x = 2.0 * ax[0] * ax[1] / beam_radius_sq(scene, r)
+    else:
+        return None
+    return -jnp.expm1(-jnp.minimum(x, 50.0))
+
+
+def log_fraction_on_target(scene, log_r):
+    """log F(R) for log R [log m], accurate in relative terms for any R (log space).
+
+    Returns None for an extended target (F = 1).
+    """
+    cfg = scene.config
+    if cfg.shape == "extended":
+        return None
+    if cfg.beam == "flat_top":
+        log_w2 = log_beam_radius_sq(scene, log_r)
+        log_f = jnp.log(projected_area(scene)) - math.log(math.pi) - log_w2
+        return jnp.minimum(log_f, 0.0) if cfg.flat_top_cap else log_f
+    p = scene.params
+    ax = _ellipse_axes(scene)
+    if cfg.shape == "rectangle":
+        a, b = _rect_half(scene)
+        half_log_w2 = 0.5 * log_beam_radius_sq(scene, log_r)
         ua = jnp.exp(jnp.log(math.sqrt(2.0) * a) - half_log_w2)
         ub = jnp.exp(jnp.log(math.sqrt(2.0) * b) - half_log_w2)
         return log_erf(ua) + log_erf(ub)
-    ax = _ellipse_axes(scene)
+    # Relative accuracy of log F itself at both extremes of x (PHYSICS.md §8): the
+    # log-space forms. The link's hot path uses fraction_on_target instead, whose
+    # absolute error in log G is at round-off.
     if ax is None:  # untilted circle, K(18)
-        return _log1mexp_of_log(math.log(2.0) + 2.0 * jnp.log(p["radius_m"]) - log_w2)
+        return _log1mexp_of_log(
+            math.log(2.0) + 2.0 * jnp.log(p["radius_m"]) - log_beam_radius_sq(scene, log_r)
+        )
     a, b = ax
     if cfg.ellipse_method == "equal_area":
-        return _log1mexp_of_log(math.log(2.0) + jnp.log(a) + jnp.log(b) - log_w2)
+        return _log1mexp_of_log(
+            math.log(2.0) + jnp.log(a) + jnp.log(b) - log_beam_radius_sq(scene, log_r)
+        )
+    log_w2 = log_beam_radius_sq(scene, log_r)
     log_w2 = jnp.broadcast_to(
         log_w2, jnp.broadcast_shapes(jnp.shape(log_w2), jnp.shape(a), jnp.shape(b))
     )

@@ -300,8 +300,9 @@ def read_posterior(path: str | Path) -> xr.DataTree:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such posterior file")
     try:
-        dt = xr.open_datatree(path, engine="h5netcdf")
-        dt = dt.load()
+        # load and close: a file replaced later must not be served from xarray's cache
+        with xr.open_datatree(path, engine="h5netcdf") as handle:
+            dt = handle.load()
     except Exception as e:  # noqa: BLE001 - any reader failure is a bad file for the user
         raise ValueError(
             f"{path}: not a readable lrfcal posterior ({type(e).__name__}: {e})"

@@ -2,8 +2,9 @@
 
 Gate thresholds (Vehtari et al. 2021, "Rank-normalization, folding, and localization"):
 R-hat ≤ 1.01, bulk and tail ESS ≥ 100 per chain (400 for 4 chains), no divergent
-transition, E-BFMI ≥ 0.3 in every chain. emcee has no divergences or energy; its ESS is
-the autocorrelation one. MAP/Laplace has no sampling diagnostics: the gate says so.
+transition, E-BFMI ≥ 0.3 in every chain. emcee has no divergences or energy, and its
+walkers are not independent chains: its gate is the autocorrelation ESS ≥ 400 (R-hat
+across walkers is reported, not gated). MAP/Laplace has no sampling diagnostics: the gate says so.
 """
 
 from __future__ import annotations
@@ -57,10 +58,12 @@ def gate(dt) -> dict:
     rhat = az.rhat(post[names])
     rmax = max(float(np.nanmax(rhat[v].values)) for v in names)
     checks["rhat_max"] = rmax
-    if not rmax <= RHAT_MAX:
+    # emcee's walkers are not independent chains: R-hat across them is only indicative,
+    # and the autocorrelation ESS below is the honest check.
+    if sampler != "emcee" and not rmax <= RHAT_MAX:
         worst = max(names, key=lambda v: float(np.nanmax(rhat[v].values)))
         failures.append(f"R-hat {rmax:.3f} > {RHAT_MAX} (worst: {worst}): chains disagree")
-    need = ESS_PER_CHAIN * nchain
+    need = ESS_PER_CHAIN * (nchain if sampler != "emcee" else 4)
     if sampler == "emcee":
         ess_ac = json.loads(dt.attrs.get("emcee_ess", "[]"))
         emin = float(min(ess_ac)) if ess_ac else float("nan")
@@ -104,10 +107,11 @@ def identifiability(dt) -> dict:
     post = dt["posterior"].to_dataset()
     prior = dt["prior"].to_dataset() if "prior" in dt.children else None
     out = {"parameters": {}, "correlation": {}}
+    n_draws = post.sizes["chain"] * post.sizes["draw"]
     for v in _vars(dt):
-        x = post[v].values.reshape(post.sizes["chain"] * post.sizes["draw"], -1)
+        x = post[v].values.reshape(n_draws, -1)
         entry = {"post_mean": x.mean(0).tolist(), "post_sd": x.std(0).tolist()}
-        if prior is not None and v in prior.data_vars:
+        if prior is not None and v in prior.data_vars and n_draws > 1:
             y = prior[v].values.reshape(prior.sizes["chain"] * prior.sizes["draw"], -1)
             entry["prior_mean"] = y.mean(0).tolist()
             entry["prior_sd"] = y.std(0).tolist()
@@ -119,7 +123,7 @@ def identifiability(dt) -> dict:
             entry["dim"] = dims[0]
         out["parameters"][v] = entry
     comps = [v for v in ("C", "rho", "cos_phi") if v in post.data_vars and post[v].ndim == 2]
-    if len(comps) >= 2:
+    if len(comps) >= 2 and n_draws > 2:
         m = np.stack([np.log(post[v].values.ravel()) for v in comps])
         cc = np.corrcoef(m)
         out["correlation"] = {
