@@ -663,7 +663,7 @@ def bench_ellipse(ctx: _Ctx) -> None:
     )
     configs = [("quadrature", k) for k in (1, 2, 4, 8, 16, 32)] + [("equal_area", 0)]
     if not ctx.quick:
-        configs += [("quadrature", k) for k in (64, 128, 256)]
+        configs += [("quadrature", k) for k in (64, 128)]
     t_base = None
     rows = []
     for method, k in configs:

@@ -32,7 +32,7 @@ import scipy.special
 from jax.scipy.special import gammaincc
 
 from lrfcal.link import log_gain, log_required_gain
-from lrfcal.rmax import DEFAULT_NEWTON_STEPS, MaxRange, Status, solve_log_range
+from lrfcal.rmax import DEFAULT_NEWTON_STEPS, MaxRange, Status, safeguarded_newton, solve_log_range
 from lrfcal.scene import Scene, SceneError
 from lrfcal.special import norm_cdf, norm_ppf
 
@@ -168,17 +168,9 @@ def _solve_ratio(scene: Scene, p, steps: int):
     def f(v):
         return detection_probability_at_ratio(scene, jnp.exp(v)) - p
 
-    def body(_, st):
-        v, lo, hi = st
-        g, dg = jax.jvp(f, (v,), (jnp.ones_like(v),))
-        lo = jnp.where(g < 0, v, lo)
-        hi = jnp.where(g > 0, v, hi)
-        v_new = v - g / dg
-        ok = jnp.isfinite(v_new) & (v_new > lo) & (v_new < hi)
-        return jnp.where(ok, v_new, 0.5 * (lo + hi)), lo, hi
-
-    v, _, _ = jax.lax.fori_loop(0, steps, body, (jnp.log(s0), lo, hi))
-    return v
+    return safeguarded_newton(
+        lambda v: jax.jvp(f, (v,), (jnp.ones_like(v),)), jnp.log(s0), lo, hi, steps
+    )
 
 
 @_solve_ratio.defjvp

@@ -178,17 +178,30 @@ def _solve_log_range(scene: Scene, offset, steps: int):
     shape = jnp.broadcast_shapes(jnp.shape(lo), jnp.shape(hi), jnp.shape(l_req))
     lo, hi = jnp.broadcast_to(lo, shape), jnp.broadcast_to(hi, shape)
 
-    def body(_, state):
-        u, lo, hi = state
-        h, dh = _value_and_slope(scene, offset, u)
-        lo = jnp.where(h > 0, u, lo)
-        hi = jnp.where(h < 0, u, hi)
-        u_new = u - h / dh
-        ok = jnp.isfinite(u_new) & (u_new >= lo) & (u_new <= hi)
-        return jnp.where(ok, u_new, 0.5 * (lo + hi)), lo, hi
+    return safeguarded_newton(lambda u: _value_and_slope(scene, offset, u), hi, lo, hi, steps)
 
-    u, _, _ = jax.lax.fori_loop(0, steps, body, (hi, lo, hi))
-    return u
+
+def safeguarded_newton(value_and_slope, x0, lo, hi, steps: int):
+    """``steps`` Newton steps on a monotone function, elementwise, inside [lo, hi].
+
+    Each step shrinks the bracket by the sign of value·slope (negative: the root lies to
+    the right of x, for increasing and decreasing functions alike) and falls back to
+    bisection when the Newton iterate is not finite or leaves the bracket. Fixed cost,
+    branch-free: it vmaps, jits and runs under pmap. Shared by R_max and the P_d ratio.
+    """
+
+    def body(_, state):
+        x, lo, hi = state
+        f, df = value_and_slope(x)
+        side = f * df  # < 0: the root is to the right of x
+        lo = jnp.where(side < 0, x, lo)
+        hi = jnp.where(side > 0, x, hi)
+        x_new = x - f / df
+        ok = jnp.isfinite(x_new) & (x_new >= lo) & (x_new <= hi)
+        return jnp.where(ok, x_new, 0.5 * (lo + hi)), lo, hi
+
+    x, _, _ = jax.lax.fori_loop(0, steps, body, (x0, lo, hi))
+    return x
 
 
 @_solve_log_range.defjvp

@@ -434,7 +434,9 @@ def run_sbc(
     @jax.jit
     @jax.vmap
     def true_range(vals):
-        return log_model_range(problem, row_values(problem, vals), pt)
+        u, status = log_model_range(problem, row_values(problem, vals), pt)
+        # A scene with no per-row field solves once: broadcast to the rows.
+        return jnp.broadcast_to(u, pt.shape), jnp.broadcast_to(status, pt.shape)
 
     u_true, status = true_range({k: jnp.asarray(prior[k]) for k in free})
     u_true, status = np.asarray(u_true), np.asarray(status)

@@ -535,6 +535,8 @@ def parse_scene(doc: Mapping, path: str = "<memory>", source: str = "") -> Scene
         tg, "target", "ellipse_method", ("quadrature", "equal_area"), "quadrature"
     )
     ellipse_nodes = ck.integer(tg, "target", "ellipse_nodes", 16, lo=1)
+    if ellipse_nodes > 128:  # numpy's Gauss-Hermite weights turn NaN from ~400 nodes
+        ck.fail("target.ellipse_nodes", f"at most 128 (round-off from 10), got {ellipse_nodes}")
     for k in ("ellipse_method", "ellipse_nodes"):
         if k in tg and shape not in ("ellipse", "circle"):
             ck.fail(f"target.{k}", f"does not apply to shape = {shape!r}")
