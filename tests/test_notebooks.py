@@ -24,7 +24,8 @@ def _strip(nb):
 def test_committed_notebook_is_current_and_has_no_outputs(name):
     committed = nbformat.read(str(NB_DIR / f"{name}.ipynb"), as_version=4)
     assert _strip(committed) == _strip(notebooks.ALL[name]()), (
-        f"notebooks/{name}.ipynb is stale: run `python -m lrfcal.notebooks`")
+        f"notebooks/{name}.ipynb is stale: run `python -m lrfcal.notebooks`"
+    )
     for cell in committed.cells:
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None
@@ -52,7 +53,8 @@ def test_kruapech2010_notebook_executes():
 
 def test_accuracy_vs_time_notebook_reads_bench_tables(tmp_path):
     (tmp_path / "root_solver.csv").write_text(
-        "newton_steps,seconds_per_solve,max_rel_error\n1,1e-7,1e-3\n4,2e-7,1e-10\n")
+        "newton_steps,seconds_per_solve,max_rel_error\n1,1e-7,1e-3\n4,2e-7,1e-10\n"
+    )
     nb = notebooks.accuracy_vs_time(bench_dir=str(tmp_path))
     _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
     text = json.dumps([c.get("outputs", []) for c in nb.cells])
@@ -66,8 +68,9 @@ def small_posterior(tmp_path_factory):
     scene = lrfcal.load_scene(MODELS / "kruapech2010.toml")
     obs = lrfcal.load_observations(DATA / "ref_a_kruapech_visibility.csv")
     pri = lrfcal.load_priors(MODELS / "kruapech2010_priors.toml")
-    dt = lrfcal.calibrate(scene, obs, pri, chains=2, warmup=100, draws=100, progress=False,
-                          prior_draws=200)
+    dt = lrfcal.calibrate(
+        scene, obs, pri, chains=2, warmup=100, draws=100, progress=False, prior_draws=200
+    )
     path = tmp_path_factory.mktemp("post") / "post.nc"
     lrfcal.write_posterior(dt, path)
     return path
@@ -82,8 +85,10 @@ def test_report_cli_writes_self_contained_html(small_posterior, tmp_path, capsys
     for heading in REPORT_SECTIONS:
         assert heading in html, heading
     assert len(re.findall(r"data:image/png;base64", html)) >= 8
-    assert "Traceback" not in html and "jp-OutputArea-output\" data-mime-type=\"application" \
-        "/vnd.jupyter.error" not in html
+    assert (
+        "Traceback" not in html
+        and 'jp-OutputArea-output" data-mime-type="application/vnd.jupyter.error' not in html
+    )
     assert not list(tmp_path.glob(".*tmp*"))
 
 

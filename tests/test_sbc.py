@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import MODELS
 
+import lrfcal
 from lrfcal.inference.priors import parse_priors
 from lrfcal.sbc import (
     _group_labels,
@@ -16,6 +17,7 @@ from lrfcal.sbc import (
     default_bins,
     ecdf_difference,
     rank_statistic,
+    run_sbc,
     run_sbc_cli,
     simultaneous_band,
     uniformity_report,
@@ -155,7 +157,7 @@ def test_sbc_kruapech_smoke(tmp_path, capsys):
     runs end to end, writes its outputs, and is not grossly miscalibrated (every chi-square
     p-value above 1e-4). Ranks from a clearly biased or over/under-confident posterior at
     this N already fail that (see test_biased_ranks_flagged at N = 200, and the N = 100+
-    run in the report). Cost: ~20 s of compile and ~0.3 s per simulation on one core."""
+    run in the report). Cost: ~10 s of set-up and compile, then ~0.2 s per simulation."""
     out = tmp_path / "sbc"
     rc = run_sbc_cli(
         str(MODELS / "kruapech2010.toml"),
@@ -187,6 +189,21 @@ def test_sbc_kruapech_smoke(tmp_path, capsys):
     ranks = np.array([[int(x) for x in ln.split(",")[1:9]] for ln in lines[1:]])
     assert header[1:9] == [f"rank_{p}" for p in params]
     assert ranks.min() >= 0 and ranks.max() <= 100
+
+
+@pytest.mark.slow
+def test_sbc_default_priors_one_condition():
+    """No [priors] (the documented defaults) and no group column: every parameter is a
+    scalar, so the scene solves R_max once and the rows share it. A smoke check too:
+    with α and C·ρ·cos φ both free on one condition the posterior is a thin ridge when
+    σ_obs is small (divergences happen there), yet the ranks stay near uniform."""
+    scene = lrfcal.load_scene(MODELS / "voxtel2018.toml")
+    res = run_sbc(scene, None, 20, seed=3, warmup=100, draws=40)
+    assert set(res.ranks) == {"log_identified", "C", "rho", "cos_phi", "alpha_per_km", "sigma_obs"}
+    assert res.summary["rows"] == 8 and res.summary["group_labels"] == {}
+    assert all(r.shape == (20,) and r.max() <= 40 for r in res.ranks.values())
+    for name, rep in res.summary["parameters"].items():
+        assert rep["chi2_p"] > 1e-4, (name, rep)
 
 
 def test_cli_rejects_bad_counts(tmp_path, capsys):

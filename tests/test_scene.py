@@ -638,9 +638,9 @@ def test_no_atmosphere_means_no_attenuation_traced(write):
     with pytest.raises(ValueError):
         _invar_of(vacuum, jv, "extinction_per_m")
     # The vacuum program is the hazy one minus exactly the attenuation term.
-    assert ph - pv == Counter({"mul": 2, "sub": 1}) or ph - pv == Counter(
-        {"mul": 2, "add": 1}
-    ), ph - pv
+    assert ph - pv == Counter({"mul": 2, "sub": 1}) or ph - pv == Counter({"mul": 2, "add": 1}), (
+        ph - pv
+    )
     assert float(lrfcal.log_gain(vacuum, 1000.0)) > float(lrfcal.log_gain(hazy, 1000.0))
 
 

@@ -200,8 +200,10 @@ def safeguarded_newton(value_and_slope, x0, lo, hi, steps: int):
         ok = jnp.isfinite(x_new) & (x_new >= lo) & (x_new <= hi)
         return jnp.where(ok, x_new, 0.5 * (lo + hi)), lo, hi
 
-    x, _, _ = jax.lax.fori_loop(0, steps, body, (x0, lo, hi))
-    return x
+    state = (x0, lo, hi)
+    for i in range(steps):  # unrolled: a handful of steps, and XLA's CPU loops cost ~µs each
+        state = body(i, state)
+    return state[0]
 
 
 @_solve_log_range.defjvp

@@ -60,7 +60,7 @@ class SceneConfig:
     jitter: bool = False
     shape: str = "extended"  # extended | circle | ellipse | rectangle
     ellipse_method: str = "quadrature"  # quadrature | equal_area
-    ellipse_nodes: int = 16  # nodes on a quarter period
+    ellipse_nodes: int = 16  # n: 2n midpoints (far rule) and 2n Gauss-Hermite nodes (near)
     incidence: str = "angle"  # angle | cosine | composite
     tilt_shrinks_target: bool = True
     specular: bool = False
