@@ -56,3 +56,16 @@ def models_dir():
 @pytest.fixture(scope="session")
 def data_dir():
     return DATA
+
+
+@pytest.fixture(scope="session")
+def shared_compile_cache(tmp_path_factory):
+    """Identical programs (same model, data and sizes) compile once per session: JAX's
+    persistent compilation cache in a per-session folder (unless the user set one)."""
+    if jax.config.jax_compilation_cache_dir:
+        return
+    from jax.experimental.compilation_cache import compilation_cache
+
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    compilation_cache.reset_cache()

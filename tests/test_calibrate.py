@@ -13,7 +13,6 @@ import os
 
 import arviz as az
 import h5py
-import jax
 import numpy as np
 import pytest
 from conftest import DATA, MODELS
@@ -57,16 +56,7 @@ NUTS_SETTINGS = {"chains": 2, "warmup": 200, "draws": 200, "progress": False}
 SMALL = {"chains": 2, "warmup": 100, "draws": 100, "progress": False, "init_at_map": False}
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _share_compiled_programs(tmp_path_factory):
-    """Identical programs (same model, data and sizes) compile once per session."""
-    if jax.config.jax_compilation_cache_dir:  # set by the user or another module
-        return
-    from jax.experimental.compilation_cache import compilation_cache
-
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    compilation_cache.reset_cache()
+pytestmark = pytest.mark.usefixtures("shared_compile_cache")
 
 
 # ------------------------------------------------------------------------------ fixtures

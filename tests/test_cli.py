@@ -7,7 +7,6 @@ naming the file (DESIGN.md, Contract: CLI), and no traceback.
 import json
 import re
 
-import jax
 import numpy as np
 import pytest
 from conftest import DATA, MODELS
@@ -28,16 +27,7 @@ SIZES = {
 }
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _share_compiled_programs(tmp_path_factory):
-    """Identical programs (same model, data and sizes) compile once per session."""
-    if jax.config.jax_compilation_cache_dir:  # set by the user or another module
-        return
-    from jax.experimental.compilation_cache import compilation_cache
-
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    compilation_cache.reset_cache()
+pytestmark = pytest.mark.usefixtures("shared_compile_cache")
 
 
 def _user_error(capsys, argv, *names) -> str:

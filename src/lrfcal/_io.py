@@ -8,7 +8,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_text"]
+__all__ = ["atomic_write", "atomic_text", "bundled_file"]
 
 
 def _umask() -> int:
@@ -43,3 +43,12 @@ def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
 def atomic_text(path: str | Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def bundled_file(rel: str) -> Path:
+    """A bundled model/data file: from the working directory, else the source tree."""
+    p = Path(rel)
+    if p.exists():
+        return p
+    here = Path(__file__).resolve().parents[2] / rel
+    return here if here.exists() else p

@@ -47,6 +47,8 @@ from typing import Any
 
 import numpy as np
 
+from lrfcal._io import bundled_file
+
 __all__ = ["run_bench", "BenchError"]
 
 
@@ -57,13 +59,7 @@ class BenchError(RuntimeError):
 # --------------------------------------------------------------------------------------
 # Helpers: files, timing, tables, plots.
 # --------------------------------------------------------------------------------------
-def _repo_file(rel: str) -> Path:
-    """A bundled model/data file: from the working directory, else the source tree."""
-    p = Path(rel)
-    if p.exists():
-        return p
-    here = Path(__file__).resolve().parents[2] / rel
-    return here if here.exists() else p
+_repo_file = bundled_file
 
 
 def _median_time(

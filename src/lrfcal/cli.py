@@ -9,6 +9,8 @@ import os
 import sys
 from pathlib import Path
 
+from lrfcal._io import bundled_file
+
 EXIT_USER = 2
 
 
@@ -27,13 +29,7 @@ def _setup_jax(devices: int = 1) -> None:
     jax.config.update("jax_enable_x64", True)
 
 
-def _repo_file(rel: str) -> Path:
-    """A bundled model/data file: from the working directory, else the source tree."""
-    p = Path(rel)
-    if p.exists():
-        return p
-    here = Path(__file__).resolve().parents[2] / rel
-    return here if here.exists() else p
+_repo_file = bundled_file
 
 
 def _positive(name):

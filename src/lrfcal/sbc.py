@@ -229,7 +229,8 @@ def _group_labels(priors: Mapping[str, Prior], groups) -> dict[str, tuple[str, .
 
 
 def _template_observations(labels: dict[str, tuple[str, ...]], n: int) -> Observations:
-    """Point rows, ``n`` per combination of labels; placeholder ranges of 1 km."""
+    """Point rows, ``n`` per combination of labels; template ranges of 1 km (each
+    simulation replaces them with its own draws)."""
     cols = list(labels)
     cells = list(itertools.product(*(range(len(labels[c])) for c in cols)))  # [()] if none
     codes = np.array([cell for cell in cells for _ in range(n)], np.int32)
