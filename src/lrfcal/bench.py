@@ -1439,6 +1439,117 @@ def _header(quick: bool, out: Path) -> None:
     print("=" * 78)
 
 
+def bench_forecast_scale(ctx: _Ctx) -> None:
+    """Issue 5's scale targets: P_d for 1000 ranges x 4000 draws (<= 0.1 s warm) and the
+    R_max predictive for 4000 draws (<= 10 ms warm), against NumPy/SciPy loops over the
+    draws written here (K(24) and Φ by hand; brentq per draw)."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.optimize import brentq
+    from scipy.stats import norm
+
+    import lrfcal
+
+    scene = lrfcal.load_scene(_repo_file("models/kruapech2010.toml"))
+    dt = ctx.posterior
+    n = 4000
+    rng = np.random.default_rng(5)
+    if dt is not None:
+        post = dt["posterior"].to_dataset()
+        pool = {k: post[k].values.reshape(-1) for k in ("C", "rho", "cos_phi")}
+        pool["alpha_per_km"] = post["alpha_per_km"].sel(condition="haze").values.reshape(-1)
+        idx = rng.choice(pool["C"].size, n, replace=pool["C"].size < n)
+        d = {k: v[idx] for k, v in pool.items()}
+        src = f"reference posterior (condition haze), {pool['C'].size} draws resampled to {n}"
+    else:  # same cost, any plausible values
+        d = {
+            "C": rng.uniform(0.2, 0.8, n),
+            "rho": rng.normal(0.21, 0.02, n),
+            "cos_phi": rng.uniform(0.3, 0.9, n),
+            "alpha_per_km": rng.uniform(0.2, 0.3, n),
+        }
+        src = f"{n} synthetic draws (no posterior from the sampler section)"
+    vals = {k: jnp.asarray(v) for k, v in d.items()}
+    rr = jnp.linspace(500.0, 6000.0, 1000)
+
+    @jax.jit
+    def pd_fn(v):
+        sc = lrfcal.with_params(scene, **{k: x[:, None] for k, x in v.items()})
+        return lrfcal.detection_probability(sc, rr)
+
+    @jax.jit
+    def rm_fn(v):
+        return lrfcal.max_range(lrfcal.with_params(scene, **v)).range_m
+
+    t_pd, t_rm = _median_time(lambda: pd_fn(vals), 7), _median_time(lambda: rm_fn(vals), 7)
+    c, rho, al, cp = (np.asarray(d[k]) for k in ("C", "rho", "alpha_per_km", "cos_phi"))
+    rn = np.asarray(rr)
+
+    def gain(r, i):  # K(24) in NumPy: the formula a user would write
+        x = 2 * 1.15**2 / (0.6e-3 * r) ** 2
+        return (
+            c[i]
+            * 0.85
+            * 0.45
+            * np.exp(-2 * al[i] * 1e-3 * r)
+            * rho[i]
+            * cp[i]
+            * (0.045**2 / 8)
+            / r**2
+            * (-np.expm1(-x))
+        )
+
+    n_loop = 400 if ctx.quick else 1000
+    t0 = time.perf_counter()
+    pd_np = [norm.cdf(8 * (0.33e6 * gain(rn, i) / 30e-9 - 1)) for i in range(n_loop)]
+    t_pd_np = (time.perf_counter() - t0) * n / n_loop
+    t0 = time.perf_counter()
+    rm_np = [
+        brentq(lambda r, i=i: np.log(0.33e6 * gain(r, i) / 30e-9), 10, 2e4, xtol=1e-10)
+        for i in range(n_loop)
+    ]
+    t_rm_np = (time.perf_counter() - t0) * n / n_loop
+    err_pd = float(np.max(np.abs(np.asarray(pd_fn(vals))[:n_loop] - np.asarray(pd_np))))
+    err_rm = float(np.max(np.abs(np.asarray(rm_fn(vals))[:n_loop] / np.asarray(rm_np) - 1)))
+    rows = [
+        {
+            "quantity": "P_d, 1000 ranges x 4000 draws",
+            "lrfcal_ms": 1e3 * t_pd,
+            "numpy_loop_ms": 1e3 * t_pd_np,
+            "speedup": t_pd_np / t_pd,
+            "target_ms": 100.0,
+            "met": t_pd <= 0.1,
+            "max_abs_error": err_pd,
+        },
+        {
+            "quantity": "R_max, 4000 draws",
+            "lrfcal_ms": 1e3 * t_rm,
+            "numpy_loop_ms": 1e3 * t_rm_np,
+            "speedup": t_rm_np / t_rm,
+            "target_ms": 10.0,
+            "met": t_rm <= 0.01,
+            "max_abs_error": err_rm,
+        },
+    ]
+    ctx.csv("forecast_scale", rows)
+    _print_table(
+        "forecast_scale",
+        f"warm jitted forecasts on {src}, float64 (median of 7); baseline = NumPy/SciPy "
+        f"loop over draws (timed on {n_loop}, scaled to {n}); error vs that loop (P_d: "
+        "absolute; R_max: relative, brentq xtol 1e-10)",
+        [
+            ("quantity", "quantity", ""),
+            ("lrfcal_ms", "lrfcal ms", ".2f"),
+            ("numpy_loop_ms", "loop ms", ".0f"),
+            ("speedup", "x loop", ".0f"),
+            ("target_ms", "target ms", ".0f"),
+            ("met", "met", ""),
+            ("max_abs_error", "error", ".1e"),
+        ],
+        rows,
+    )
+
+
 SECTIONS: tuple[tuple[str, Callable[[_Ctx], None]], ...] = (
     ("forward", bench_forward),
     ("newton_steps", bench_root),
@@ -1446,6 +1557,7 @@ SECTIONS: tuple[tuple[str, Callable[[_Ctx], None]], ...] = (
     ("fading_nodes", bench_fading),
     ("sampler", bench_sampler),
     ("posterior_draws", bench_draws),
+    ("forecast_scale", bench_forecast_scale),
 )
 
 
