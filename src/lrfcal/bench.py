@@ -36,7 +36,6 @@ import json
 import math
 import os
 import statistics
-import tempfile
 import time
 import tomllib
 import traceback
@@ -47,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from lrfcal._io import bundled_file
+from lrfcal._io import atomic_write, bundled_file
 
 __all__ = ["run_bench", "BenchError"]
 
@@ -89,21 +88,7 @@ def _median_time(
     return statistics.median(times)
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
-    """Write via a temporary file beside ``path``, then :func:`os.replace` it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+_atomic_write = atomic_write  # one writer for the package (lrfcal._io)
 
 
 def _write_csv(out: Path, knob: str, rows: Sequence[dict]) -> Path:
