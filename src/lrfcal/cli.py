@@ -37,9 +37,9 @@ def _positive(name):
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: not a number: {text!r}") from None
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
         if not (v >= 0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name}: must be finite and >= 0, got {text}")
+            raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
         return v
 
     return conv
@@ -271,10 +271,8 @@ def cmd_demo(args) -> int:
     write_posterior(dt, out / "ref_a_posterior.nc")
     print(format_report(dt))
     print(f"\nposterior written to {out / 'ref_a_posterior.nc'}")
-    try:
-        from lrfcal.forecast import demo_forecast
-    except ImportError:
-        return 0
+    from lrfcal.forecast import demo_forecast
+
     demo_forecast(dt, k, out)
     return 0
 
@@ -459,8 +457,16 @@ def cmd_forecast(args) -> int:
 
 
 # ------------------------------------------------------------------------------ main
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage mistake is one line on stderr (exit 2), like every other
+    user error; ``lrfcal CMD -h`` still shows the full usage."""
+
+    def error(self, message):
+        self.exit(EXIT_USER, f"error: {self.prog}: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="lrfcal", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="lrfcal", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     p = sub.add_parser("range", help="R_max, regime, closed forms and R at P_d for a scene")

@@ -200,32 +200,29 @@ def _overridden_params(keys) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
-@functools.lru_cache(maxsize=32)
-def _kernel(config_key, n_sweep_dims: int, p: float, has_sigma: bool):
-    """Jitted per-chunk forecast: (scene, draws, ranges, eps) -> arrays (..., S[, R])."""
-
-    def run(scene, ranges, eps, sigma):
-        r = max_range(scene)
-        model_r = r.range_m
-        if scene.config.refraction:
-            model_r = model_r * reported_range_factor(scene)
-        pred = model_r * jnp.exp(sigma * eps) if has_sigma else model_r
-        pd = (
-            detection_probability(
-                Scene(
-                    {k: (v[..., None] if jnp.ndim(v) else v) for k, v in scene.params.items()},
-                    scene.config,
-                    scene.source,
-                ),
-                ranges,
-            )
-            if ranges is not None
-            else None
+@functools.partial(jax.jit, static_argnames=("p", "has_sigma"))
+def _forecast_chunk(scene, ranges, eps, sigma, *, p: float | None, has_sigma: bool):
+    """Jitted per-chunk forecast -> arrays (..., S[, R]). jit keys on the scene's
+    structure and the static arguments, so each chunk of a call reuses one compile."""
+    r = max_range(scene)
+    model_r = r.range_m
+    if scene.config.refraction:
+        model_r = model_r * reported_range_factor(scene)
+    pred = model_r * jnp.exp(sigma * eps) if has_sigma else model_r
+    pd = (
+        detection_probability(
+            Scene(
+                {k: (v[..., None] if jnp.ndim(v) else v) for k, v in scene.params.items()},
+                scene.config,
+                scene.source,
+            ),
+            ranges,
         )
-        rp = range_at_probability(scene, p).range_m if p is not None else None
-        return model_r, pred, r.status, pd, rp
-
-    return jax.jit(run)
+        if ranges is not None
+        else None
+    )
+    rp = range_at_probability(scene, p).range_m if p is not None else None
+    return model_r, pred, r.status, pd, rp
 
 
 def _shard(x, devices):
@@ -329,8 +326,14 @@ def forecast(
         )
         sigma = jnp.asarray(sl.get("sigma_obs", np.zeros(chunk)))
         eps = jnp.asarray(np.pad(eps_all[start:stop], (0, pad)))
-        fn = _kernel((s.config, tuple(sorted(s.params))), len(shape), p, "sigma_obs" in draws)
-        m, pr, st, pd, rp = fn(s, None if ranges_m is None else jnp.asarray(ranges_m), eps, sigma)
+        m, pr, st, pd, rp = _forecast_chunk(
+            s,
+            None if ranges_m is None else jnp.asarray(ranges_m),
+            eps,
+            sigma,
+            p=p,
+            has_sigma="sigma_obs" in draws,
+        )
         keep = slice(0, stop - start)
         outs["model"].append(np.asarray(m)[..., keep])
         outs["pred"].append(np.asarray(pr)[..., keep])

@@ -25,7 +25,6 @@ from lrfcal.data import KIND_CENSORED, KIND_POINT, KIND_TRIAL, Observations
 from lrfcal.detection import detection_probability
 from lrfcal.inference.diagnostics import gate, identifiability
 from lrfcal.inference.model import (
-    PHYSICAL,
     Problem,
     build_problem,
     log_model_range,
@@ -310,6 +309,3 @@ def read_posterior(path: str | Path) -> xr.DataTree:
     if "scene_toml" not in dt.attrs:
         raise ValueError(f"{path}: not an lrfcal posterior (no scene_toml attribute)")
     return dt
-
-
-PHYSICAL  # noqa: B018 - re-export for callers
