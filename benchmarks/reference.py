@@ -312,6 +312,7 @@ class NumpyPosterior:
             self,
             moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
         )
-        sampler._random = np.random.mtrand.RandomState(seed)
-        sampler.run_mcmc(p0, steps, progress=False)
+        # seeded through emcee's public State (it sets the sampler's RandomState from it)
+        start = emcee.State(p0, random_state=np.random.RandomState(seed).get_state())
+        sampler.run_mcmc(start, steps, progress=False)
         return sampler

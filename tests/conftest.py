@@ -18,9 +18,11 @@ jax.config.update("jax_enable_x64", True)
 
 import pathlib  # noqa: E402
 
-import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
+
+import lrfcal  # noqa: E402
+from lrfcal.inference.priors import load_priors  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
@@ -43,12 +45,34 @@ settings.register_profile(
 settings.register_profile("dev", max_examples=20000, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-#: Tolerances keyed by dtype (jaxoplanet style).
-RTOL = {np.dtype("float32"): 5e-4, np.dtype("float64"): 5e-9}
+# Tolerances are keyed by dtype where they are used, each with its derivation (e.g.
+# tests/test_hard_cases.py RMAX_RTOL and LOG_RTOL, tests/reference.py LOG_G_RTOL_F32).
 
 
-def rtol_for(x) -> float:
-    return RTOL[np.dtype(np.asarray(x).dtype)]
+# ------------------------------------------------------------------ dtype promotion
+# Tests run under jax_numpy_dtype_promotion="strict", so that an accidental
+# float32/float64 or int/float mix in lrfcal's own JAX code fails loudly. The exception:
+# a test module that runs numpyro's samplers sets ``DTYPE_PROMOTION = "standard"`` at its
+# top (and a single test, ``@pytest.mark.standard_promotion``), because numpyro's NUTS
+# divides a float64 by an int64 while building its trees (numpyro/infer/hmc.py,
+# ``_nuts_next``: TypePromotionError under "strict"). The global default stays
+# "standard" so that session-wide fixtures (a shared posterior) can sample; each module
+# switches to its own mode before its own fixtures run (an autouse module fixture runs
+# first in its scope).
+@pytest.fixture(autouse=True, scope="module")
+def _module_dtype_promotion(request):
+    mode = getattr(request.module, "DTYPE_PROMOTION", "strict")
+    with jax.numpy_dtype_promotion(mode):
+        yield
+
+
+@pytest.fixture(autouse=True)
+def _test_dtype_promotion(request):
+    if request.node.get_closest_marker("standard_promotion"):
+        with jax.numpy_dtype_promotion("standard"):
+            yield
+    else:
+        yield
 
 
 @pytest.fixture(scope="session")
@@ -92,3 +116,36 @@ def bench_tiny(tmp_path_factory):
     )
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     return out
+
+
+# ------------------------------------------------- decision tools (tests/decisions/)
+# One small posterior of the bundled reference problem (a) (Kruapech scene, three
+# conditions; truth C = 0.3, rho = 0.21, cos phi = 0.5, data/README.md), fitted once per
+# session and shared by the design, availability, plan and compare tests.
+# init_at_map=False skips the MAP start: its compile costs more than these short runs
+SMALL_NUTS = {
+    "chains": 2,
+    "draws": 300,
+    "warmup": 300,
+    "progress": False,
+    "init_at_map": False,
+    "prior_draws": 200,
+}
+
+
+@pytest.fixture(scope="session")
+def ref_scene():
+    return lrfcal.load_scene(MODELS / "kruapech2010.toml")
+
+
+@pytest.fixture(scope="session")
+def ref_posterior(ref_scene):
+    """Posterior of reference problem (a): C, rho and cos phi scalar, alpha per condition."""
+    obs = lrfcal.load_observations(DATA / "ref_a_kruapech_visibility.csv")
+    priors = load_priors(MODELS / "kruapech2010_priors.toml")
+    return lrfcal.calibrate(ref_scene, obs, priors, sampler="nuts", seed=0, **SMALL_NUTS)
+
+
+@pytest.fixture(scope="session")
+def ref_posterior_path(ref_posterior, tmp_path_factory):
+    return lrfcal.write_posterior(ref_posterior, tmp_path_factory.mktemp("ref_a") / "ref_a.nc")

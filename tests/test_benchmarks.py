@@ -12,6 +12,9 @@ import numpy as np
 import pytest
 from conftest import DATA, MODELS, ROOT
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 sys.path.insert(0, str(ROOT))  # benchmarks/ is not installed with the package
 
 import lrfcal  # noqa: E402

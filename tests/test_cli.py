@@ -16,6 +16,9 @@ from lrfcal.cli import main
 from lrfcal.data import load_observations
 from lrfcal.inference.calibrate import read_posterior
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 SCENE = MODELS / "kruapech2010.toml"
 PRIORS = MODELS / "kruapech2010_priors.toml"
 REF_A = DATA / "ref_a_kruapech_visibility.csv"
@@ -256,6 +259,15 @@ OUT_IS_INPUT = {
         ["simulate", _link("symlink", s, t / "x.csv.truth.json"), "--n", "3", "--out", t / "x.csv"],
         s,
     ),
+    # compare's inputs are a list (nargs="+"): every one is checked, not only the first
+    "compare --out symlink to the second POSTERIOR": lambda s, d, p, n, t: (
+        ["compare", d, n, "--out", _link("symlink", n, t / "c.csv")],
+        n,
+    ),
+    "compare --plot via ../ to POSTERIOR": lambda s, d, p, n, t: (
+        ["compare", n, d, "--plot", t / ".." / t.name / n.name],
+        n,
+    ),
 }
 
 
@@ -286,21 +298,54 @@ def test_output_suffix_must_match_the_format(capsys, tmp_path, argv, names):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
 
 
-def test_missing_or_bad_output_folder_is_an_error_before_sampling(capsys, tmp_path):
-    import time
+def test_missing_or_bad_output_folder_is_an_error_before_sampling(capsys, tmp_path, monkeypatch):
+    """The path rules run first: no sampler, simulation or SBC is entered and no XLA
+    program is compiled (JAX's own monitoring event, one per backend compilation, as
+    tests/inference/test_model.py counts them) before the error."""
+    import jax
 
-    t0 = time.perf_counter()
-    nodir = tmp_path / "no" / "such"
-    line = _user_error(capsys, ["calibrate", SCENE, REF_A, "--out", nodir / "p.nc"], "--out")
-    assert "does not exist" in line and str(nodir) in line
-    assert not (tmp_path / "no").exists()  # not created (README: folders must exist)
-    afile = tmp_path / "a.csv"
-    afile.write_text("x")
-    line = _user_error(capsys, ["simulate", SCENE, "--n", "2", "--out", afile / "s.csv"], "--out")
-    assert "is not a folder" in line
-    _user_error(capsys, ["calibrate", SCENE, REF_A, "--out", tmp_path], "is a folder")
-    _user_error(capsys, ["sbc", SCENE, "--n-sims", "1", "--out", afile], "is a file")
-    assert time.perf_counter() - t0 < 30  # no sampling happened (a NUTS run takes longer)
+    import lrfcal.inference.calibrate
+    import lrfcal.sbc
+    import lrfcal.simulate
+
+    def never(*args, **kwargs):
+        raise AssertionError("sampling started before the output path was checked")
+
+    monkeypatch.setattr(lrfcal.inference.calibrate, "calibrate", never)
+    monkeypatch.setattr(lrfcal.simulate, "simulate", never)
+    monkeypatch.setattr(lrfcal.sbc, "run_sbc_cli", never)
+    compiled = []
+    active = [True]
+
+    def listen(event, duration, **kw):
+        if active[0] and event == "/jax/core/compile/backend_compile_duration":
+            compiled.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        nodir = tmp_path / "no" / "such"
+        line = _user_error(capsys, ["calibrate", SCENE, REF_A, "--out", nodir / "p.nc"], "--out")
+        assert "does not exist" in line and str(nodir) in line
+        assert not (tmp_path / "no").exists()  # not created (README: folders must exist)
+        afile = tmp_path / "a.csv"
+        afile.write_text("x")
+        argv = ["simulate", SCENE, "--n", "2", "--out", afile / "s.csv"]
+        line = _user_error(capsys, argv, "--out")
+        assert "is not a folder" in line
+        _user_error(capsys, ["calibrate", SCENE, REF_A, "--out", tmp_path], "is a folder")
+        _user_error(capsys, ["sbc", SCENE, "--n-sims", "1", "--out", afile], "is a file")
+    finally:
+        active[0] = False  # the listener stays registered (JAX has no public removal)
+    assert compiled == []  # nothing was compiled, let alone sampled
+
+
+def test_a_folder_among_compare_posteriors_is_refused(capsys, tmp_path):
+    # every path of a list-valued input (compare's nargs="+" posteriors) is checked
+    post = tmp_path / "a.nc"
+    post.write_bytes(b"not read: the path rules run first")
+    folder = tmp_path / "b.nc"
+    folder.mkdir()
+    _user_error(capsys, ["compare", post, folder], f"{folder}: is a folder, not a posterior")
 
 
 def test_unwritable_output_folder_is_an_error_before_sampling(capsys, tmp_path):

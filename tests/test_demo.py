@@ -16,7 +16,10 @@ from conftest import DATA, MODELS
 
 import lrfcal
 from lrfcal.cli import main
-from lrfcal.demo import _print_scenes, demo_forecast, table1
+from lrfcal.demo import demo_forecast, print_scenes, table1
+
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
 
 
 def test_table1_is_read_from_the_csv():
@@ -36,7 +39,7 @@ def test_table1_is_read_from_the_csv():
 
 
 def test_scene_reports_include_the_hard_threshold_scene(capsys):
-    _print_scenes()
+    print_scenes()
     out = capsys.readouterr().out
     assert "scene kruapech2010_min_power" in out
     assert "hard threshold, no noise model" in out

@@ -18,7 +18,7 @@ import scipy.integrate
 import scipy.optimize
 import scipy.stats
 from conftest import MODELS
-from test_link import DPS, KRUAPECH, jit, kind_spec, max_range_jit, mp_log_gain, mp_log_required
+from reference import DPS, KRUAPECH, jit, kind_spec, max_range_jit, mp_log_gain, mp_log_required
 
 import lrfcal
 from lrfcal import Status

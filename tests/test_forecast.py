@@ -42,6 +42,9 @@ from lrfcal.plots import (
 )
 from lrfcal.simulate import simulate, write_csv_atomic
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 TRUTH = {"C": 0.3, "rho": 0.21, "cos_phi": 0.5}
 CONDITIONS = [("clear", 0.05), ("haze", 0.25), ("mist", 0.8)]
 # init_at_map=False skips the MAP start: its compile costs more than these short runs

@@ -170,7 +170,7 @@ def scene_docs(draw, configs=CONFIGS):
         tx["flat_top_cap"] = False
     if cfg["beam"] == "flat_top":
         # the exact disc ∩ target overlap (the default) with the cap, K(12)'s uncapped
-        # form without it; the overlap itself is fuzzed in tests/test_overlap.py
+        # form without it; the overlap itself is fuzzed in tests/effects/test_overlap.py
         tx["flat_top_overlap"] = "exact" if cfg["flat_top_cap"] else "capped"
 
     rx: dict = {

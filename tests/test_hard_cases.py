@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import mpmath as mp
 import numpy as np
 import pytest
-from test_link import (
+from reference import (
     DPS,
     LOG_G_RTOL_F32,
     jit,

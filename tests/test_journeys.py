@@ -32,6 +32,9 @@ import lrfcal
 from lrfcal.cli import main
 from lrfcal.provenance import scene_sha256
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 pytestmark = pytest.mark.usefixtures("shared_compile_cache")
 
 SIZES = {

@@ -12,6 +12,9 @@ from conftest import DATA, MODELS, ROOT
 from lrfcal import notebooks
 from lrfcal.report import REPORT_SECTIONS, ReportError, execute_notebook
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 NB_DIR = ROOT / "notebooks"
 TIME_LIMIT = 300  # seconds per cell; a whole notebook here takes ~20-60 s
 
@@ -122,3 +125,18 @@ def test_report_cli_bad_input(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "nope.nc" in err
     assert not (tmp_path / "r.html").exists()
+
+
+@pytest.mark.slow
+def test_decisions_notebook_executes():
+    """The four decisions at small settings: every section prints its answer and draws
+    its figure (design, trade-off curve, availability, plan, compare)."""
+    nb = notebooks.decisions(
+        chains=2, warmup=150, draws=150, max_draws=300, inner_draws=100, outer_draws=100
+    )
+    _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
+    text = json.dumps([c.get("outputs", []) for c in nb.cells])
+    for needle in ("design value", "share of draws meeting", "availability", "rank"):
+        assert needle in text, needle
+    images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
+    assert images >= 5

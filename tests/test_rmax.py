@@ -16,7 +16,7 @@ import mpmath as mp
 import numpy as np
 import pytest
 from conftest import MODELS
-from test_link import (
+from reference import (
     BEAMS,
     DPS,
     K_C,
@@ -292,6 +292,7 @@ def test_vmap_equals_loop():
     np.testing.assert_array_equal(batch.status, [int(x.status) for x in loop])
 
 
+@pytest.mark.standard_promotion  # numpyro NUTS inside (tests/conftest.py)
 @pytest.mark.parametrize("chain_method", ["parallel", "vectorized"])
 def test_solver_inside_numpyro_nuts(chain_method):
     """NUTS with the solver in the likelihood (ρ ~ U(0.05, 0.6), log R_max observed with

@@ -11,17 +11,20 @@ from conftest import MODELS
 import lrfcal
 from lrfcal.inference.priors import parse_priors
 from lrfcal.sbc import (
-    _group_labels,
-    _template_observations,
     chi2_uniformity,
     default_bins,
     ecdf_difference,
+    group_labels,
     rank_statistic,
     run_sbc,
     run_sbc_cli,
     simultaneous_band,
+    template_observations,
     uniformity_report,
 )
+
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
 
 L = 99  # posterior draws per fit in the synthetic tests: ranks in 0..99
 
@@ -133,16 +136,16 @@ def test_simulated_rows_follow_the_prior_groups():
             "C": {"dist": "uniform", "low": 0.1, "high": 1.0, "per": "target"},
         }
     )
-    labels = _group_labels(pri, None)
+    labels = group_labels(pri, None)
     assert labels == {"condition": ("clear", "mist"), "target": ("g1", "g2")}
-    obs = _template_observations(labels, 3)
+    obs = template_observations(labels, 3)
     assert obs.n == 12 and obs.counts() == {"point": 12, "censored": 0, "trial": 0}
     codes = np.stack([obs.groups["condition"][0], obs.groups["target"][0]], 1)
     assert sorted(map(tuple, codes.tolist())) == sorted(
         [(a, b) for a in (0, 1) for b in (0, 1)] * 3
     )
-    assert _group_labels(pri, {"target": ["t1", "t2", "t3"]})["target"] == ("t1", "t2", "t3")
-    plain = _template_observations({}, 5)
+    assert group_labels(pri, {"target": ["t1", "t2", "t3"]})["target"] == ("t1", "t2", "t3")
+    plain = template_observations({}, 5)
     assert plain.n == 5 and plain.groups == {}
 
 

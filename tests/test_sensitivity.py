@@ -26,6 +26,9 @@ from lrfcal.forecast import sobol_first_order as reexported
 from lrfcal.forecast import uncertainty_budget as reexported_budget
 from lrfcal.sensitivity import sobol_first_order, uncertainty_budget
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 salib_delta = pytest.importorskip("SALib.analyze.delta")
 salib_hdmr = pytest.importorskip("SALib.analyze.hdmr")
 

@@ -31,10 +31,10 @@ from lrfcal.rmax import (
 )
 from lrfcal.scene import Scene, SceneConfig, SceneError, load_scene, parse_scene, with_params
 from lrfcal.special import lambertw, log1mexp
-
-__version__ = "0.1.0"
+from lrfcal.version import __version__
 
 __all__ = [
+    "__version__",
     "Float32Warning",
     "SceneMismatchWarning",
     "check_posterior_scene",

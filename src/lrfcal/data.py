@@ -22,38 +22,40 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
-import math
 from pathlib import Path
 
 import numpy as np
 
-from lrfcal.scene import SceneError, resolve_field
+from lrfcal.data_header import (
+    GROUP_COLUMNS,
+    HASH_RULE,
+    RANGE_COLUMNS,
+    RANGE_TARGET,
+    Header,
+    ObservationError,
+    header_cells,
+    parse_float,
+    parse_header,
+)
+from lrfcal.scene import SceneError, validate_override
 
-__all__ = ["Observations", "ObservationError", "GroupLabels", "load_observations", "GROUP_COLUMNS"]
+__all__ = [
+    "Observations",
+    "ObservationError",
+    "GroupLabels",
+    "load_observations",
+    "parse_header",
+    "GROUP_COLUMNS",
+    "KIND_POINT",
+    "KIND_CENSORED",
+    "KIND_TRIAL",
+    "KIND_NAMES",
+]
 
-GROUP_COLUMNS = ("condition", "target", "unit")
 KIND_POINT, KIND_CENSORED, KIND_TRIAL = 0, 1, 2
 KIND_NAMES = ("point", "censored", "trial")
 
-_RANGE_COLUMNS = {
-    "max_range": "point",
-    "range_lo": "censored",
-    "range_hi": "censored",
-    "range": "trial",
-}
-_RANGE_UNITS = {"m": 1.0, "km": 1e3}
-
-
-# A '#' inside a cell is refused rather than read as a comment: "clear  # bad day" would
-# otherwise be a new condition label (its own α) or, cut at the '#', hide a typo.
-_HASH_RULE = (
-    "'#' inside a cell (comments must be whole lines starting with '#'; "
-    "labels and numbers cannot contain '#')"
-)
-
-
-class ObservationError(ValueError):
-    """Bad observation input; the message names the file, row and column."""
+_ARRAYS = ("max_range_m", "range_lo_m", "range_hi_m", "range_m", "shots", "detections")
 
 
 class GroupLabels(tuple):
@@ -111,26 +113,9 @@ class Observations:
         return {KIND_NAMES[k]: int(np.sum(self.kind == k)) for k in range(3)}
 
 
-def _parse_float(text: str, where: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise ObservationError(f"{where}: not a number: {text!r}") from None
-    if not math.isfinite(v):
-        raise ObservationError(f"{where}: must be finite, got {text!r}")
-    return v
-
-
-def _split_unit(col: str):
-    for base in sorted(_RANGE_COLUMNS, key=len, reverse=True):
-        if col.startswith(base + "_"):
-            return base, col[len(base) + 1 :]
-    return None, None
-
-
-def load_observations(path: str | Path) -> Observations:
-    """Read and validate an observation CSV (see the module docstring)."""
-    path = Path(path)
+def _read_rows(path: Path) -> tuple[bytes, list[tuple[int, list[str]]]]:
+    """The file bytes and its rows as (file line, cells); blank and comment lines are
+    not rows. Raises ObservationError for unreadable, non-UTF-8, empty or bad CSV."""
     try:
         raw = path.read_bytes()
     except OSError as e:
@@ -142,7 +127,6 @@ def load_observations(path: str | Path) -> Observations:
         raise ObservationError(
             f"{path}: line {line}: not UTF-8 text (byte {e.start}); save the CSV as UTF-8"
         ) from None
-    # (file line number, text) of every row: blank and comment lines are not rows
     lines = [
         (i + 1, ln)
         for i, ln in enumerate(text.splitlines())
@@ -150,223 +134,182 @@ def load_observations(path: str | Path) -> Observations:
     ]
     if not lines:
         raise ObservationError(f"{path}: empty file (no header, no rows)")
-
-    def row_label(r: int) -> str:
-        """'row N' for row index r (header = 0), with the file line where it differs."""
-        line = lines[r][0]
-        return f"row {r + 1}" + (f" (line {line})" if line != r + 1 else "")
-
-    hdr = f"{row_label(0)} (header)"
-    parsed = []
-    for r, (_line, ln) in enumerate(lines):
+    rows = []
+    for r, (line, ln) in enumerate(lines):
         try:
-            parsed.append(next(csv.reader([ln], strict=True)))
+            rows.append((line, next(csv.reader([ln], strict=True))))
         except csv.Error as e:
-            raise ObservationError(f"{path}: {row_label(r)}: not valid CSV ({e})") from None
-    header = [h.strip() for h in parsed[0]]
-    body = parsed[1:]
-    for h in header:
-        if "#" in h:
-            raise ObservationError(f"{path}: {hdr}, column {h!r}: {_HASH_RULE}")
-    if not body:
-        raise ObservationError(f"{path}: {row_label(0)}: no data rows after the header")
-    if len(set(header)) != len(header):
-        dup = next(h for h in header if header.count(h) > 1)
-        raise ObservationError(f"{path}: {hdr}, column {dup!r}: appears twice in the header")
+            where = _row_label(r, line)
+            raise ObservationError(f"{path}: {where}: not valid CSV ({e})") from None
+    return raw, rows
 
-    range_cols: dict[str, tuple[str, float]] = {}
-    override_cols: dict[str, str] = {}
-    group_cols: list[str] = []
-    count_cols: list[str] = []
-    for col in header:
-        if col in GROUP_COLUMNS:
-            group_cols.append(col)
+
+def _row_label(r: int, line: int) -> str:
+    """'row N' for row index r (header = 0), with the file line where it differs."""
+    return f"row {r + 1}" + (f" (line {line})" if line != r + 1 else "")
+
+
+def _row_cells(hd: Header, row: list[str], where: str) -> dict[str, str]:
+    """Column -> stripped cell of one row (ObservationError: wrong length, '#')."""
+    header = hd.columns
+    if len(row) != len(header):
+        if len(row) < len(header):
+            what = f"column {header[len(row)]!r}: missing cell"
+        else:
+            what = f"column {header[-1]!r}: extra cells after the last column"
+        raise ObservationError(
+            f"{where}, {what} (the row has {len(row)} cells, the header {len(header)})"
+        )
+    cell = {c: row[i].strip() for i, c in enumerate(header)}
+    for c in header:
+        if "#" in cell[c]:
+            raise ObservationError(f"{where}, column {c!r}: {cell[c]!r}: {HASH_RULE}")
+    return cell
+
+
+def _row_kind(hd: Header, cell: dict[str, str], out: dict, r: int, where: str) -> str:
+    """Read the range and count cells of row ``r`` into ``out``; its one kind."""
+    kinds = set()
+    for base, (col, factor) in hd.ranges.items():
+        if cell[col] == "":
             continue
-        if col in ("shots", "detections"):
-            count_cols.append(col)
+        v = parse_float(cell[col], f"{where}, column {col!r}")
+        if v <= 0:
+            raise ObservationError(
+                f"{where}, column {col!r}: range must be positive, got {cell[col]}"
+            )
+        out[RANGE_TARGET[base]][r] = v * factor
+        kinds.add(RANGE_COLUMNS[base])
+    for c in hd.counts:
+        if cell[c] == "":
             continue
-        base, unit = _split_unit(col)
-        if base is not None:
-            if unit not in _RANGE_UNITS:
-                raise ObservationError(
-                    f"{path}: {hdr}, column {col!r}: unknown unit suffix {unit!r} (use _m or _km)"
-                )
-            if base in range_cols:
-                raise ObservationError(
-                    f"{path}: {hdr}, column {col!r}: {base} given twice "
-                    f"({range_cols[base][0]} and {col})"
-                )
-            range_cols[base] = (col, _RANGE_UNITS[unit])
+        v = parse_float(cell[c], f"{where}, column {c!r}")
+        if v < 0 or v != int(v):
+            raise ObservationError(
+                f"{where}, column {c!r}: expected a non-negative integer, got {cell[c]}"
+            )
+        out[c][r] = v
+        kinds.add("trial")
+    if len(kinds) != 1:
+        kind_cols = [col for col, _ in hd.ranges.values()] + hd.counts
+        if kinds:
+            what = "cells of several kinds (" + ", ".join(sorted(kinds)) + ")"
+            kind_cols = [c for c in kind_cols if cell[c] != ""]
+        else:
+            what = "no range"
+        cols = ", ".join(repr(c) for c in kind_cols)
+        raise ObservationError(
+            f"{where}, column{'s' if len(kind_cols) > 1 else ''} {cols}: {what}; "
+            "fill exactly one of max_range, range_lo+range_hi, range+shots+detections"
+        )
+    return kinds.pop()
+
+
+def _check_point(hd: Header, cell: dict, out: dict, r: int, where: str) -> None:
+    """A point row: its one range cell is all it needs (read by :func:`_row_kind`)."""
+
+
+def _check_censored(hd: Header, cell: dict, out: dict, r: int, where: str) -> None:
+    """A censored row: both bounds, lo below hi."""
+    lo, hi = out["range_lo_m"][r], out["range_hi_m"][r]
+    if np.isnan(lo) or np.isnan(hi):
+        col = hd.ranges["range_hi" if np.isnan(hi) else "range_lo"][0]
+        raise ObservationError(f"{where}, column {col!r}: empty (censored rows need both bounds)")
+    if lo >= hi:
+        c_lo, c_hi = hd.ranges["range_lo"][0], hd.ranges["range_hi"][0]
+        raise ObservationError(
+            f"{where}, column {c_hi!r}: range_lo must be below range_hi, got "
+            f"{cell[c_lo]} >= {cell[c_hi]}"
+        )
+
+
+def _check_trial(hd: Header, cell: dict, out: dict, r: int, where: str) -> None:
+    """A trial row: range, shots and detections, 0 <= detections <= shots, shots >= 1."""
+    for c in ("range_m", "shots", "detections"):
+        if np.isnan(out[c][r]):
+            col = hd.ranges["range"][0] if c == "range_m" else c
+            raise ObservationError(
+                f"{where}, column {col!r}: empty (trial rows need range, shots and detections)"
+            )
+    if out["detections"][r] > out["shots"][r]:
+        raise ObservationError(
+            f"{where}, column 'detections': {int(out['detections'][r])} detections > "
+            f"{int(out['shots'][r])} shots"
+        )
+    if out["shots"][r] == 0:
+        raise ObservationError(f"{where}, column 'shots': must be >= 1")
+
+
+#: One check per row kind, in the order of KIND_NAMES.
+_ROW_CHECKS = {"point": _check_point, "censored": _check_censored, "trial": _check_trial}
+
+
+def _row_overrides(hd: Header, cell: dict, overrides: dict, r: int, where: str) -> None:
+    """Per-row scene overrides, range-checked as the scene loader checks the field."""
+    for c, field in hd.overrides.items():
+        if cell[c] == "":
             continue
+        at = f"{where}, column {c!r}"
+        v = parse_float(cell[c], at)
         try:
-            field = resolve_field(col)
-        except SceneError:
-            raise ObservationError(
-                f"{path}: {hdr}, column {col!r}: unknown column (expected max_range_m/_km, "
-                f"range_lo_m/range_hi_m, range_m+shots+detections, {', '.join(GROUP_COLUMNS)}"
-                ", or a scene field such as extinction_per_km)"
-            ) from None
-        if field in ("calibration.operational_coefficient",):
-            raise ObservationError(f"{path}: {hdr}, column {col!r}: C is inferred, not an override")
-        override_cols[col] = field
-    if "range_lo" in range_cols and "range_hi" in range_cols:
-        ulo, uhi = (
-            range_cols["range_lo"][0].rsplit("_", 1)[1],
-            range_cols["range_hi"][0].rsplit("_", 1)[1],
-        )
-        if ulo != uhi:
-            raise ObservationError(
-                f"{path}: {hdr}, column {range_cols['range_hi'][0]!r}: unit does "
-                f"not match {range_cols['range_lo'][0]!r}"
-            )
-    if ("range_lo" in range_cols) != ("range_hi" in range_cols):
-        missing = "range_hi_m" if "range_lo" in range_cols else "range_lo_m"
-        raise ObservationError(
-            f"{path}: {hdr}, column {missing!r}: missing (censored rows need both)"
-        )
-    if ("range" in range_cols or count_cols) and not (
-        "range" in range_cols and set(count_cols) == {"shots", "detections"}
-    ):
-        missing = next(
-            c
-            for c in ("range_m", "shots", "detections")
-            if c not in count_cols and not (c == "range_m" and "range" in range_cols)
-        )
-        raise ObservationError(
-            f"{path}: {hdr}, column {missing!r}: missing (trial rows need range_m, shots "
-            "and detections)"
-        )
-    if not range_cols:
-        raise ObservationError(
-            f"{path}: {hdr}: no range column (max_range_m, range_lo_m/range_hi_m or range_m)"
-        )
+            validate_override(None, field, v, at)
+        except SceneError as e:
+            raise ObservationError(str(e)) from None
+        overrides[field][r] = v
 
-    n = len(body)
-    nan = np.full(n, np.nan)
-    out = {
-        k: nan.copy()
-        for k in ("max_range_m", "range_lo_m", "range_hi_m", "range_m", "shots", "detections")
-    }
-    kind = np.full(n, -1, np.int32)
-    groups_raw = {c: [] for c in group_cols}
-    first_row: dict[tuple[str, str], str] = {}
-    overrides = {f: nan.copy() for f in override_cols.values()}
-    idx = {c: i for i, c in enumerate(header)}
 
-    for r, row in enumerate(body):
-        rowno = row_label(r + 1)
-        if len(row) != len(header):
-            if len(row) < len(header):
-                what = f"column {header[len(row)]!r}: missing cell"
-            else:
-                what = f"column {header[-1]!r}: extra cells after the last column"
-            raise ObservationError(
-                f"{path}: {rowno}, {what} (the row has {len(row)} cells, the header {len(header)})"
-            )
-        cell = {c: row[idx[c]].strip() for c in header}
-        for c in header:
-            if "#" in cell[c]:
-                raise ObservationError(f"{path}: {rowno}, column {c!r}: {cell[c]!r}: {_HASH_RULE}")
-        kinds = set()
-        for base, (col, factor) in range_cols.items():
-            if cell[col] == "":
-                continue
-            v = _parse_float(cell[col], f"{path}: {rowno}, column {col!r}")
-            if v <= 0:
-                raise ObservationError(
-                    f"{path}: {rowno}, column {col!r}: range must be positive, got {cell[col]}"
-                )
-            key = {
-                "max_range": "max_range_m",
-                "range_lo": "range_lo_m",
-                "range_hi": "range_hi_m",
-                "range": "range_m",
-            }[base]
-            out[key][r] = v * factor
-            kinds.add(_RANGE_COLUMNS[base])
-        for c in count_cols:
-            if cell[c] == "":
-                continue
-            v = _parse_float(cell[c], f"{path}: {rowno}, column {c!r}")
-            if v < 0 or v != int(v):
-                raise ObservationError(
-                    f"{path}: {rowno}, column {c!r}: expected a non-negative integer, got {cell[c]}"
-                )
-            out[c][r] = v
-            kinds.add("trial")
-        if len(kinds) != 1:
-            kind_cols = [col for col, _ in range_cols.values()] + count_cols
-            if kinds:
-                what = "cells of several kinds (" + ", ".join(sorted(kinds)) + ")"
-                kind_cols = [c for c in kind_cols if cell[c] != ""]
-            else:
-                what = "no range"
-            cols = ", ".join(repr(c) for c in kind_cols)
-            raise ObservationError(
-                f"{path}: {rowno}, column{'s' if len(kind_cols) > 1 else ''} {cols}: {what}; "
-                "fill exactly one of max_range, range_lo+range_hi, range+shots+detections"
-            )
-        k = kinds.pop()
-        if k == "censored":
-            lo, hi = out["range_lo_m"][r], out["range_hi_m"][r]
-            if np.isnan(lo) or np.isnan(hi):
-                col = range_cols["range_hi" if np.isnan(hi) else "range_lo"][0]
-                raise ObservationError(
-                    f"{path}: {rowno}, column {col!r}: empty (censored rows need both bounds)"
-                )
-            if lo >= hi:
-                raise ObservationError(
-                    f"{path}: {rowno}, column "
-                    f"{range_cols['range_hi'][0]!r}: range_lo must be below "
-                    f"range_hi, got {cell[range_cols['range_lo'][0]]} >= "
-                    f"{cell[range_cols['range_hi'][0]]}"
-                )
-        if k == "trial":
-            for c in ("range_m", "shots", "detections"):
-                if np.isnan(out[c][r]):
-                    col = range_cols["range"][0] if c == "range_m" else c
-                    raise ObservationError(
-                        f"{path}: {rowno}, column {col!r}: empty (trial "
-                        "rows need range, shots and detections)"
-                    )
-            if out["detections"][r] > out["shots"][r]:
-                raise ObservationError(
-                    f"{path}: {rowno}, column 'detections': "
-                    f"{int(out['detections'][r])} detections > "
-                    f"{int(out['shots'][r])} shots"
-                )
-            if out["shots"][r] == 0:
-                raise ObservationError(f"{path}: {rowno}, column 'shots': must be >= 1")
-        kind[r] = KIND_NAMES.index(k)
-        for c in group_cols:
-            if cell[c] == "":
-                raise ObservationError(f"{path}: {rowno}, column {c!r}: empty group label")
-            groups_raw[c].append(cell[c])
-            first_row.setdefault((c, cell[c]), rowno)
-        for c, field in override_cols.items():
-            if cell[c] == "":
-                continue
-            v = _parse_float(cell[c], f"{path}: {rowno}, column {c!r}")
-            from lrfcal.scene import validate_override
-
-            try:
-                validate_override(None, field, v, f"{path}: {rowno}, column {c!r}")
-            except SceneError as e:
-                raise ObservationError(str(e)) from None
-            overrides[field][r] = v
-
+def _group_labels(hd: Header, body: list[tuple[str, dict]]) -> dict:
+    """Group column -> (codes per row, labels in first-seen order); ``body`` holds
+    (row label, cells) per row, labels already checked non-empty."""
     groups = {}
-    for c, labels in groups_raw.items():
-        uniq = GroupLabels(
-            dict.fromkeys(labels), {lab: first_row[(c, lab)] for lab in dict.fromkeys(labels)}
-        )
+    for c in hd.groups:
+        labels = [cell[c] for _, cell in body]
+        first_row: dict[str, str] = {}
+        for label, cell in body:
+            first_row.setdefault(cell[c], label)
+        uniq = GroupLabels(dict.fromkeys(labels), first_row)
         groups[c] = (np.array([uniq.index(x) for x in labels], np.int32), uniq)
+    return groups
+
+
+def load_observations(path: str | Path) -> Observations:
+    """Read and validate an observation CSV (see the module docstring).
+
+    Raises:
+        ObservationError: one line naming the file, the row and the column.
+    """
+    path = Path(path)
+    raw, rows = _read_rows(path)
+    hdr = f"{path}: {_row_label(0, rows[0][0])} (header)"
+    header_cells(rows[0][1], hdr)
+    if len(rows) == 1:
+        raise ObservationError(
+            f"{path}: {_row_label(0, rows[0][0])}: no data rows after the header"
+        )
+    hd = parse_header(rows[0][1], hdr)
+    n = len(rows) - 1
+    out = {k: np.full(n, np.nan) for k in _ARRAYS}
+    overrides = {f: np.full(n, np.nan) for f in hd.overrides.values()}
+    kind = np.full(n, -1, np.int32)
+    body = []
+    for r, (line, row) in enumerate(rows[1:]):
+        label = _row_label(r + 1, line)
+        where = f"{path}: {label}"
+        cell = _row_cells(hd, row, where)
+        k = _row_kind(hd, cell, out, r, where)
+        _ROW_CHECKS[k](hd, cell, out, r, where)
+        kind[r] = KIND_NAMES.index(k)
+        for c in hd.groups:
+            if cell[c] == "":
+                raise ObservationError(f"{where}, column {c!r}: empty group label")
+        _row_overrides(hd, cell, overrides, r, where)
+        body.append((label, cell))
     return Observations(
         kind=kind,
         **out,
-        groups=groups,
+        groups=_group_labels(hd, body),
         overrides=overrides,
-        override_columns=override_cols,
+        override_columns=dict(hd.overrides),
         path=str(path),
         sha256=hashlib.sha256(raw).hexdigest(),
     )

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from lrfcal._io import bundled_file
+from lrfcal.schema import RANGE_UNITS
 
-__all__ = ["run_demo", "table1", "demo_forecast"]
+__all__ = ["run_demo", "table1", "demo_forecast", "print_scenes"]
 
 TABLE1 = "data/kruapech2010_table1.csv"
 RULE = "=" * 78
@@ -32,13 +33,15 @@ def table1(scene=None) -> list[dict[str, float]]:
     Rows of ``range_m``, ``p_detector_W``, ``p_printed_W``, ``C``, ``C_printed``."""
     import jax.numpy as jnp
 
-    import lrfcal
+    from lrfcal.link import received_signal
+    from lrfcal.rmax import operational_coefficient
+    from lrfcal.scene import load_scene
 
-    k = scene or lrfcal.load_scene(bundled_file("models/kruapech2010.toml"))
+    k = scene or load_scene(bundled_file("models/kruapech2010.toml"))
     rows = _read_csv(bundled_file(TABLE1))
-    rng = jnp.asarray([float(r["max_range_km"]) * 1e3 for r in rows])
-    p_det = np.asarray(lrfcal.received_signal(k, rng))
-    c = np.asarray(lrfcal.operational_coefficient(k, rng))
+    rng = jnp.asarray([float(r["max_range_km"]) * RANGE_UNITS["km"] for r in rows])
+    p_det = np.asarray(received_signal(k, rng))
+    c = np.asarray(operational_coefficient(k, rng))
     return [
         {
             "range_m": float(rng[i]),
@@ -57,33 +60,38 @@ def _print_table1(scene) -> None:
     print(RULE)
     print(f"{'R (km)':>8} {'P_det (W)':>12} {'K printed':>11} {'C':>9} {'K printed':>10}")
     for r in table1(scene):
+        km = r["range_m"] / RANGE_UNITS["km"]
         print(
-            f"{r['range_m'] / 1e3:8.1f} {r['p_detector_W']:12.4e} {r['p_printed_W']:11.3e} "
+            f"{km:8.1f} {r['p_detector_W']:12.4e} {r['p_printed_W']:11.3e} "
             f"{r['C']:9.4f} {r['C_printed']:10.4g}"
         )
     print("(K prints C = 0.87 at 4 km; 30 nW / 3.469e-8 W = 0.865: a rounding erratum.)\n")
 
 
-def _print_scenes() -> None:
+def print_scenes() -> None:
+    """Print R_max, regime, closed forms and a received-signal table [W or J] for every
+    bundled scene (the first part of ``lrfcal demo``)."""
     import jax.numpy as jnp
 
-    import lrfcal
-    from lrfcal.cli import range_report
+    from lrfcal.effects.receiver import threshold
+    from lrfcal.link import received_signal
+    from lrfcal.range_report import range_report
+    from lrfcal.scene import load_scene
 
     ranges = jnp.array([250.0, 500.0, 1000.0, 2000.0, 3000.0, 5000.0, 8000.0, 12000.0])
     for path in sorted(bundled_file("models").glob("*.toml")):
         if path.name.endswith("_priors.toml"):
             continue
-        s = lrfcal.load_scene(path)
+        s = load_scene(path)
         unit = "J" if s.config.signal == "energy" else "W"
         print("-" * 78)
         print(range_report(s, 0.9))
-        sig = np.asarray(lrfcal.received_signal(s, ranges))
-        th = float(lrfcal.threshold(s))
+        sig = np.asarray(received_signal(s, ranges))
+        th = float(threshold(s))
         print(f"  received signal vs range (threshold {th:.3e} {unit}):")
         for r, v in zip(np.asarray(ranges), sig, strict=True):
             mark = "detected" if v >= th else "below threshold"
-            print(f"    {r / 1e3:6.2f} km  {v:11.4e} {unit}  {mark}")
+            print(f"    {r / RANGE_UNITS['km']:6.2f} km  {v:11.4e} {unit}  {mark}")
 
 
 def demo_forecast(posterior, scene, out_dir) -> None:
@@ -114,15 +122,15 @@ def demo_forecast(posterior, scene, out_dir) -> None:
 def run_demo(out_dir="out", *, progress: bool = True) -> int:
     """Everything ``lrfcal demo`` prints and writes (``out_dir``: the posterior and the
     figure). JAX must already be set up (x64, host devices for the chains)."""
-    import lrfcal
     from lrfcal.data import load_observations
     from lrfcal.inference.calibrate import calibrate, write_posterior
     from lrfcal.inference.diagnostics import format_report
     from lrfcal.inference.priors import load_priors
+    from lrfcal.scene import load_scene
 
-    k = lrfcal.load_scene(bundled_file("models/kruapech2010.toml"))
+    k = load_scene(bundled_file("models/kruapech2010.toml"))
     _print_table1(k)
-    _print_scenes()
+    print_scenes()
     print(RULE)
     print("Calibration of reference problem (a): data/ref_a_kruapech_visibility.csv")
     print(RULE)

@@ -28,10 +28,8 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-import scipy.special
-from jax.scipy.special import gammaincc
 
+from lrfcal.effects.fading import noise_nodes
 from lrfcal.effects.jitter import offset_fraction_nodes
 from lrfcal.effects.target import log_fraction_on_target
 from lrfcal.link import log_gain, log_required_gain
@@ -64,37 +62,6 @@ def _threshold_factor(scene: Scene):
     return scene.params["threshold_factor"]
 
 
-@functools.lru_cache(maxsize=64)
-def _nodes(kind: str, n: int, modes: int):
-    """Quadrature nodes/weights for E[f(u)] over the fading law (weights sum to 1)."""
-    if kind == "lognormal":
-        t, w = np.polynomial.hermite.hermgauss(n)
-        return math.sqrt(2.0) * t, w / math.sqrt(math.pi)
-    x, w = scipy.special.roots_genlaguerre(n, modes - 1.0)
-    return x / modes, w / math.gamma(modes)
-
-
-@functools.lru_cache(maxsize=64)
-def _noise_nodes(n: int):
-    """Gauss-Hermite nodes/weights for E[f(z)], z ~ N(0, 1) (weights sum to 1)."""
-    t, w = np.polynomial.hermite.hermgauss(n)
-    return math.sqrt(2.0) * t, w / math.sqrt(math.pi)
-
-
-#: Use the noise-side rule where N_f²·sd(log u) ≥ this (see _faded_probability).
-_STRONG_FADING = 10.0
-
-
-def _fading_factors(scene: Scene, dtype):
-    """(u_k, w_k) with E[f(u)] ≈ Σ w_k f(u_k); u_k has the parameters' shape + (n,)."""
-    cfg, p = scene.config, scene.params
-    z, w = (jnp.asarray(x, dtype) for x in _nodes(cfg.fading, cfg.fading_nodes, cfg.speckle_modes))
-    if cfg.fading == "gamma":
-        return z, w
-    s2 = jnp.log1p(p["scintillation_index"])[..., None]
-    return jnp.exp(jnp.sqrt(s2) * z - 0.5 * s2), jnp.asarray(w)
-
-
 def _faded_probability(scene: Scene, nf, ratio):
     r"""E_u[Φ(N_f(u s - 1))] for mean signal ratio s, by one of two exact rewritings.
 
@@ -111,30 +78,21 @@ def _faded_probability(scene: Scene, nf, ratio):
     The rule is picked per element by N_f²·sd(log u) ≥ 10 (measured: the cross-over
     lies near N_f·sd(log u) = 10/N_f for N_f = 6-10). With 16 nodes the error is
     ≲ 1e-4 at N_f = 6 and ≲ 1e-6 at N_f = 8 in the worst case (the cross-over),
-    ≲ 1e-8 with 64 nodes; tests/test_detection.py checks it against scipy.
+    ≲ 1e-8 with 64 nodes; tests/test_detection.py checks it against scipy. The fading
+    law's own parts (nodes, survival function) are its component, effects/fading.py.
     """
-    cfg, p = scene.config, scene.params
+    fading = scene.fading
     nf = nf[..., None]
     ratio = ratio[..., None]
     dtype = jnp.result_type(nf, ratio)
-    u, w = _fading_factors(scene, dtype)
+    u, w = fading.factors(dtype)
     fading_side = jnp.sum(w * norm_cdf(nf * (u * ratio - 1.0)), axis=-1)
 
-    z, wz = (jnp.asarray(x, dtype) for x in _noise_nodes(cfg.fading_nodes))
+    z, wz = (jnp.asarray(x, dtype) for x in noise_nodes(fading.nodes))
     t = (1.0 + z / nf) / ratio  # the fading factor the noise sample z needs
     pos = t > 0
     t_safe = jnp.where(pos, t, 1.0)
-    if cfg.fading == "gamma":
-        m = float(cfg.speckle_modes)
-        sd_log = math.sqrt(float(scipy.special.polygamma(1, m)))
-        survival = gammaincc(m, m * t_safe)
-        strong = jnp.square(nf[..., 0]) * sd_log >= _STRONG_FADING
-    else:
-        s2 = jnp.log1p(p["scintillation_index"])[..., None]
-        sd_log = jnp.sqrt(s2)
-        strong = jnp.square(nf[..., 0]) * sd_log[..., 0] >= _STRONG_FADING
-        sd_safe = jnp.where(strong[..., None], sd_log, 1.0)
-        survival = norm_cdf(-(jnp.log(t_safe) + 0.5 * s2) / sd_safe)
+    survival, strong = fading.survival(nf, t_safe)
     noise_side = jnp.sum(wz * jnp.where(pos, survival, 1.0), axis=-1)
     # the weights sum to 1 only to round-off: keep P_d a probability
     return jnp.clip(jnp.where(strong, noise_side, fading_side), 0.0, 1.0)
@@ -144,7 +102,7 @@ def detection_probability_at_ratio(scene: Scene, ratio):
     """P_d for mean signal-to-threshold ratio S/S_th (fading as the scene names)."""
     nf = _threshold_factor(scene)
     ratio = jnp.asarray(ratio)
-    if scene.config.fading is None:
+    if scene.fading is None:
         return norm_cdf(nf * (ratio - 1.0))
     nf, ratio = jnp.broadcast_arrays(nf, ratio)
     return _faded_probability(scene, nf, ratio)
@@ -157,7 +115,6 @@ def _random_offset(scene: Scene) -> bool:
 def _jittered_probability(scene: Scene, r):
     """E_d[P_d(s̄·F(d)/F̄)] over the random pointing offset d (effects/jitter.py): s̄ the
     mean ratio (the link's widened-beam gain), F̄ its fraction on target."""
-    p = scene.params
     r = jnp.asarray(r)
     if not jnp.issubdtype(r.dtype, jnp.floating):
         r = r.astype(jnp.result_type(float))
@@ -166,9 +123,7 @@ def _jittered_probability(scene: Scene, r):
     log_s_over_f = (
         log_gain(scene, r) - log_required_gain(scene) - log_fraction_on_target(scene, log_r)
     )
-    w2 = jnp.square(p["divergence_rad"] * r)  # the un-jittered beam
-    if scene.config.waist:
-        w2 = w2 + jnp.square(p["waist_m"])
+    w2 = scene.beam.unjittered_radius_sq(r)
     c = jnp.exp(log_s_over_f)
     frac, prob = offset_fraction_nodes(scene, r, w2, c)
     tiny = jnp.finfo(frac.dtype).tiny
@@ -245,7 +200,7 @@ def signal_ratio_at_probability(scene: Scene, p, *, steps: int = 40):
     with it); +inf for p ≥ 1 (P_d < 1 at every finite signal)."""
     nf = _threshold_factor(scene)
     p = jnp.asarray(p, dtype=jnp.result_type(nf, float))
-    if scene.config.fading is None:
+    if scene.fading is None:
         s = 1.0 + norm_ppf(p) / nf
         return jnp.where(s > 0, jnp.log(jnp.where(s > 0, s, 1.0)), -jnp.inf)
     v = _solve_ratio(scene, p, steps)
@@ -272,7 +227,12 @@ def range_at_probability(scene: Scene, p, *, newton_steps: int = DEFAULT_NEWTON_
     return MaxRange(jnp.where(never, jnp.inf, r), status)
 
 
-#: Fixed steps of the jittered R_p solve (each one a full offset quadrature).
+#: Fixed steps of the jittered R_p solve (each one a full offset quadrature). Measured:
+#: the root stops moving (to 4 ulp) within 10 steps on the test scenes of
+#: tests/effects/test_jitter.py (circle and rectangle, σ = 0.05, 0.5, 2 mrad, p = 0.1 ... 0.99);
+#: 40 is a margin for slower Newton starts. Bisection alone would not converge in 40
+#: (the 40-nat bracket halves to 40·2⁻⁴⁰ = 3.6e-11 in log R): a root that is not reached
+#: fails the residual test below (|P_d - p| ≤ 1e3 eps) and is NOT_CONVERGED.
 JITTER_RP_STEPS = 40
 
 
@@ -288,6 +248,8 @@ def _solve_jittered_log_range(scene: Scene, p, steps: int):
     # the un-jittered P_d: R_p without jitter bounds the root from above.
     hi = jnp.log(range_at_probability(_without_jitter(scene), p).range_m)
     hi = jnp.where(jnp.isfinite(hi), hi, math.log(1e9))
+    # 40 nats below: hi ≤ log(1e9) ≈ 20.7, so lo < 0 = log(MIN_PHYSICAL_RANGE_M) and the
+    # bracket reaches every physical root (below 1 m is BELOW_MIN_RANGE anyway)
     lo = hi - 40.0
 
     def f(u):

@@ -13,6 +13,8 @@ import numpy as np
 import xarray as xr
 
 from lrfcal._io import atomic_write
+from lrfcal.errors import ForecastError
+from lrfcal.schema import RANGE_UNITS
 
 __all__ = ["format_forecast", "forecast_table", "write_forecast", "detection_model_note"]
 
@@ -103,7 +105,7 @@ def format_forecast(ds: xr.Dataset) -> str:
             for r in pick:
                 s2 = {**sel, "range_m": r}
                 cells.append(
-                    f"{r / 1e3:.1f} km {float(ds.p_detect.sel(s2)):.2f} "
+                    f"{r / RANGE_UNITS['km']:.1f} km {float(ds.p_detect.sel(s2)):.2f} "
                     f"[{float(ds.p_detect_lo.sel(s2)):.2f},"
                     f"{float(ds.p_detect_hi.sel(s2)):.2f}]"
                 )
@@ -182,8 +184,6 @@ def write_forecast(ds: xr.Dataset, path) -> Path:
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".nc", ".csv"):
-        from lrfcal.forecast import ForecastError
-
         raise ForecastError(f"{path}: unknown output suffix {path.suffix!r} (use .csv or .nc)")
     if suffix == ".csv":
         from lrfcal.simulate import write_csv_atomic

@@ -17,7 +17,6 @@ import jax.numpy as jnp
 from lrfcal.effects.atmosphere import extinction_per_m
 from lrfcal.effects.orientation import log_effective_reflectance
 from lrfcal.effects.receiver import log_collection_constant, log_threshold
-from lrfcal.effects.target import fraction_on_target, log_fraction_on_target
 from lrfcal.scene import Scene
 
 __all__ = [
@@ -48,12 +47,13 @@ def log_range_independent_gain(scene: Scene):
 
 
 def _log_gain(scene: Scene, r, log_r):
-    f = fraction_on_target(scene, r)
+    target, beam = scene.target, scene.beam
+    f = target.fraction(beam, r)
     if f is not None:  # one log for F(R)·Ω(R)R²/R²: the hot path
         out = log_range_independent_gain(scene) + jnp.log(f / jnp.square(r))
     else:
         out = log_range_independent_gain(scene) - 2.0 * log_r
-        log_f = log_fraction_on_target(scene, log_r)
+        log_f = target.log_fraction(beam, log_r)
         if log_f is not None:
             out = out + log_f
     sigma = extinction_per_m(scene)

@@ -13,390 +13,26 @@ import sys
 from pathlib import Path
 
 import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+from lrfcal.notebook_bench import accuracy_vs_time
+from lrfcal.notebook_cells import SETUP, build_notebook, params_cell
+from lrfcal.notebook_decisions import decisions
+from lrfcal.notebook_papers import kruapech2010, voxtel2018
+from lrfcal.notebook_report import REPORT_DEFAULTS, calibration_report
 
 __all__ = [
     "calibration_report",
     "kruapech2010",
     "voxtel2018",
     "accuracy_vs_time",
+    "decisions",
+    "build_notebook",
+    "params_cell",
+    "SETUP",
+    "REPORT_DEFAULTS",
     "ALL",
     "write_all",
 ]
-
-SETUP = """\
-%matplotlib inline
-import warnings
-warnings.filterwarnings("ignore", message="IProgress not found")
-import jax
-jax.config.update("jax_enable_x64", True)
-import numpy as np
-import jax.numpy as jnp
-import matplotlib.pyplot as plt
-from IPython.display import Markdown, display
-import lrfcal"""
-
-
-def _params_cell(params: dict):
-    lines = ["# Parameters (this cell is rewritten by `lrfcal report` and the tests)"]
-    lines += [f"{k} = {v!r}" for k, v in params.items()]
-    cell = new_code_cell("\n".join(lines))
-    cell.metadata["tags"] = ["parameters"]
-    return cell
-
-
-def _nb(cells, title: str):
-    for i, cell in enumerate(cells):
-        cell.id = f"cell-{i:02d}"  # stable ids: regenerating gives identical files
-    nb = new_notebook(cells=cells)
-    nb.metadata["kernelspec"] = {
-        "name": "python3",
-        "display_name": "Python 3",
-        "language": "python",
-    }
-    nb.metadata["language_info"] = {"name": "python"}
-    nb.metadata["title"] = title
-    return nb
-
-
-# ------------------------------------------------------------------ calibration report
-REPORT_DEFAULTS = {
-    "posterior_path": "fit now",
-    "scene_path": "models/kruapech2010.toml",
-    "data_path": "data/ref_a_kruapech_visibility.csv",
-    "priors_path": "models/kruapech2010_priors.toml",
-    "seed": 0,
-    "chains": 4,
-    "warmup": 500,
-    "draws": 1000,
-    "forecast_visibility_km": [3.0, 5.0, 10.0, 20.0],
-    "ranges_km": [0.5, 6.0, 0.1],
-    "pd": 0.9,
-    "credibility": 0.95,
-    "figure_path": None,
-}
-
-
-def calibration_report(**params):
-    """The customer-facing calibration report (9 sections)."""
-    p = dict(REPORT_DEFAULTS)
-    unknown = set(params) - set(p)
-    if unknown:
-        raise TypeError(f"unknown report parameter(s): {', '.join(sorted(unknown))}")
-    if params.get("posterior_path", "fit now") != "fit now":
-        # a given posterior brings its own scene text and data path
-        p.update(scene_path=None, data_path=None, priors_path=None)
-    p.update({k: v for k, v in params.items() if v is not None or k == "figure_path"})
-    md, code = new_markdown_cell, new_code_cell
-    cells = [
-        md(
-            "# LRF calibration report\n\nBayesian calibration of a laser rangefinder's range "
-            "performance with **lrfcal**: what the data pinned down, what came only from the "
-            "priors, and what the system will do."
-        ),
-        _params_cell(p),
-        code(
-            SETUP
-            + """
-from lrfcal import report
-from lrfcal.forecast import forecast, format_forecast, posterior_draws, scene_from_posterior
-from lrfcal.forecast_io import detection_model_note
-from lrfcal.inference.diagnostics import identifiability, summary_table
-from lrfcal import plots
-
-if posterior_path == "fit now":
-    scene = lrfcal.load_scene(scene_path)
-    obs = lrfcal.load_observations(data_path)
-    priors = lrfcal.load_priors(priors_path) if priors_path else None
-    post = lrfcal.calibrate(scene, obs, priors, chains=chains, warmup=warmup, draws=draws,
-                            seed=seed, progress=False)
-else:
-    post = lrfcal.read_posterior(posterior_path)
-    scene = lrfcal.load_scene(scene_path) if scene_path else scene_from_posterior(post)
-    data_path = data_path or post.attrs.get("data_path")"""
-        ),
-        md("## 1. The system and the scene"),
-        code("""display(Markdown(f"**Scene** `{scene.name}` from `{scene.config.source_path}`"))
-display(Markdown("**Effects simulated** (nothing else is computed): " +
-                 ", ".join(f"`{e}`" for e in scene.effects)))
-display(Markdown(report.scene_table(scene)))
-r = lrfcal.max_range(scene)
-display(Markdown(f"Nominal R_max of the scene file: **{float(r.range_m):.0f} m**"))"""),
-        md("## 2. The data"),
-        code("""print("rows by kind:", {k: int(v) for k, v in zip(
-    ("point", "censored", "trial"), np.bincount(post["constant_data"]["row_kind"].values,
-    minlength=3))})
-fig = report.plot_observations(post); plt.show()"""),
-        md("## 3. Prior predictive check"),
-        code("fig = report.plot_prior_predictive(post); plt.show()"),
-        md("## 4. Sampler diagnostics"),
-        code("""display(Markdown("**Gate verdict.** " + report.gate_verdict(post)))
-print(summary_table(post))
-fig = report.plot_traces(post); plt.show()"""),
-        md(
-            "## 5. Posterior against prior, and identifiability\n\nContraction = 1 − "
-            "var_post/var_prior: near 0 the prior speaks, near 1 the data do. Range data "
-            "identify the product C·ρ·cos φ (and α), not its factors."
-        ),
-        code("""ident = identifiability(post)
-rows = ["| parameter | prior mean ± sd | posterior mean ± sd | contraction |", "|---|---|---|---|"]
-for v, e in ident["parameters"].items():
-    for i, c in enumerate(e.get("coords") or [""]):
-        if "contraction" in e:
-            rows.append(f"| {v}{'['+c+']' if c else ''} | {e['prior_mean'][i]:.4g} ± "
-                        f"{e['prior_sd'][i]:.3g} | {e['post_mean'][i]:.4g} ± "
-                        f"{e['post_sd'][i]:.3g} | {e['contraction'][i]:+.2f} |")
-display(Markdown("\\n".join(rows)))
-for k, v in ident.get("correlation", {}).items():
-    print(f"posterior correlation {k}: {v:+.2f}")
-fig = report.plot_prior_vs_posterior(post); plt.show()"""),
-        md("## 6. Posterior predictive check"),
-        code("fig = report.plot_ppc(post); plt.show()"),
-        md("## 7. Forecasts"),
-        code("""lo, hi, step = ranges_km
-ranges = np.arange(lo, hi + 0.5 * step, step) * 1e3
-fc = forecast(post, scene, ranges, p=pd, credibility=credibility,
-              visibility_km=forecast_visibility_km)
-display(Markdown(detection_model_note(fc)))
-print(format_forecast(fc))
-fig = plots.plot_forecast_summary(fc)
-if figure_path:
-    plots.save_figure(plots.plot_forecast_summary(fc), figure_path)
-plt.show()"""),
-        md(
-            "## 8. Uncertainty budget\n\nFirst-order Sobol indices of log R_max from the "
-            "posterior draws (given-data estimator). Correlated inputs (the ridge) need not "
-            "add to 1; the identified combination is shown as an input of its own."
-        ),
-        code("fig = plots.plot_budget(fc); plt.show()"),
-        md("## 9. Reproducibility"),
-        code("""display(Markdown(report.reproducibility(post, {"scene file": scene_path,
-                                                 "data file": data_path,
-                                                 "priors file": priors_path})))"""),
-    ]
-    return _nb(cells, "Calibration report")
-
-
-# ------------------------------------------------------------------ Kruapech 2010
-def kruapech2010(**params):
-    p = {"chains": 2, "warmup": 500, "draws": 1000, "seed": 0} | params
-    md, code = new_markdown_cell, new_code_cell
-    cells = [
-        md(
-            "# Kruapech & Widjaja (2010), reproduced\n\nThe Gaussian beam range equation "
-            "K(21), the operational coefficient K(25), Table 1 and Fig. 5, then Table 1 "
-            "*with uncertainty*."
-        ),
-        _params_cell(p),
-        code(
-            SETUP
-            + """
-k = lrfcal.load_scene("models/kruapech2010.toml")
-print(k.effects)"""
-        ),
-        md("## Table 1"),
-        code("""R = jnp.array([500.0, 1000.0, 2000.0, 3000.0, 4000.0])
-P = np.asarray(lrfcal.received_signal(k, R))
-C = np.asarray(lrfcal.operational_coefficient(k, R))
-printed_P = [1.214e-5, 2.745e-6, 4.726e-7, 1.141e-7, 3.469e-8]
-printed_C = [0.0025, 0.01, 0.06, 0.26, 0.87]
-rows = ["| R (km) | P_det (W) | K printed | C | K printed |", "|---|---|---|---|---|"]
-for i in range(5):
-    rows.append(f"| {R[i]/1e3:.1f} | {P[i]:.4e} | {printed_P[i]:.3e} | {C[i]:.4f} | "
-                f"{printed_C[i]} |")
-display(Markdown("\\n".join(rows) + "\\n\\nK prints C = 0.87 at 4 km; 30 nW / 3.469e-8 W = "
-                 "0.865 (an erratum)."))"""),
-        md(
-            "## Fig. 5: K(12), K(13) and K(21)\n\nK(12) is the flat-top beam on the 2.3 m "
-            "square *without* the min(1, ·) cap; K(13) the extended target; K(21) the "
-            "Gaussian beam on the r = 1.15 m disc. R0 is where the beam diameter equals the "
-            "target width (2θR = 2.3 m)."
-        ),
-        code("""import tomllib
-doc = tomllib.loads(k.source)
-k12 = dict(doc); k12["transmitter"] = dict(doc["transmitter"], beam="flat_top",
-                                           flat_top_cap=False)
-k12["target"] = {kk: vv for kk, vv in doc["target"].items() if kk != "radius_m"}
-k12["target"].update(shape="rectangle", width_m=2.3, height_m=2.3)
-k13 = dict(doc); k13["target"] = {kk: vv for kk, vv in doc["target"].items() if kk != "radius_m"}
-k13["target"]["shape"] = "extended"
-s12, s13 = lrfcal.parse_scene(k12, "K(12)"), lrfcal.parse_scene(k13, "K(13)")
-r = jnp.geomspace(100.0, 10000.0, 300)
-fig, ax = plt.subplots(figsize=(7, 4.5))
-ax.loglog(r/1e3, lrfcal.received_signal(s12, r), ":", label="K(12) flat-top, no cap")
-ax.loglog(r/1e3, lrfcal.received_signal(s13, r), "--", label="K(13) target > beam")
-ax.loglog(r/1e3, lrfcal.received_signal(k, r), "-", lw=2, label="K(21) Gaussian beam")
-r0 = 2.3 / (2 * 0.6e-3)
-ax.axvline(r0/1e3, color="k", lw=0.8); ax.text(r0/1e3*1.05, 1e-4, f"R0 = {r0/1e3:.2f} km")
-ax.axhline(30e-9, color="C3", lw=0.8, ls="-."); ax.text(0.12, 4e-8, "30 nW")
-ax.set_xlabel("range R [km]"); ax.set_ylabel("P_detector [W]"); ax.legend(); ax.grid(alpha=.3)
-plt.show()"""),
-        md(
-            "## Table 1 with uncertainty\n\nThe five ranges as observations, one C per row, "
-            "with ρ ~ TN(0.21, 0.03), cos φ ~ TN(0.5, 0.1), α ~ LogNormal(log 0.1, 0.3) and a "
-            "known ~5 % range scatter (`models/kruapech2010_table1_priors.toml`)."
-        ),
-        code("""obs = lrfcal.load_observations("data/kruapech2010_table1_obs.csv")
-pri = lrfcal.load_priors("models/kruapech2010_table1_priors.toml")
-post = lrfcal.calibrate(k, obs, pri, chains=chains, warmup=warmup, draws=draws, seed=seed,
-                        progress=False)
-c = post["posterior"]["C"]
-q = c.quantile([0.05, 0.5, 0.95], dim=("chain", "draw")).values
-rows = ["| R (km) | K's C | posterior median | 90 % interval |", "|---|---|---|---|"]
-for i, lab in enumerate(c.coords["unit"].values):
-    rows.append(f"| {float(obs.max_range_m[i])/1e3:.1f} | {printed_C[i]} | {q[1, i]:.4f} | "
-                f"{q[0, i]:.4f} – {q[2, i]:.4f} |")
-display(Markdown("\\n".join(rows)))
-from lrfcal.report import gate_verdict
-display(Markdown("**Gate.** " + gate_verdict(post)))"""),
-    ]
-    return _nb(cells, "Kruapech 2010")
-
-
-# ------------------------------------------------------------------ Voxtel 2018
-def voxtel2018(**params):
-    p = {"n_points": 200} | params
-    md, code = new_markdown_cell, new_code_cell
-    cells = [
-        md(
-            "# Williams & Huntington (Voxtel, 2018), reproduced\n\nThe Table 1 example case, "
-            "Figs. 3, 4, 6 and 7, and the overfilled/underfilled validity check."
-        ),
-        _params_cell(p),
-        code(
-            SETUP
-            + """
-v = lrfcal.load_scene("models/voxtel2018.toml")
-print(v.effects)"""
-        ),
-        md("## Table 1 example case"),
-        code("""import tomllib
-no_tilt = tomllib.loads(v.source)
-no_tilt["target"]["tilt_shrinks_target"] = False
-v_no_tilt = lrfcal.parse_scene(no_tilt, "voxtel2018 (no foreshortening)")
-eph = float(lrfcal.photon_energy(v))
-rows = ["| quantity | lrfcal | Voxtel Table 1 |", "|---|---|---|",
-        f"| R_OF, V(7), without cos θ | {float(lrfcal.overfill_range(v_no_tilt)):.0f} m | 2.6 km |",
-        f"| R_OF, V(7), with cos 30° | {float(lrfcal.overfill_range(v)):.0f} m | |",
-        f"| E_ph = hc/1534 nm | {eph:.4e} J | 1.28e-19 J (that is 1550 nm) |",
-        f"| threshold N_f·NEI·E_ph | {float(lrfcal.threshold(v)):.4e} J | |",
-        f"| R_max at σ = 0.05 km⁻¹ | {float(lrfcal.max_range(v).range_m):.0f} m | |"]
-display(Markdown("\\n".join(rows)))"""),
-        md(
-            "## Fig. 3: R_max against extinction, with the closed forms' validity\n\nSolid "
-            "where the regime holds, dashed where it does not (as in Voxtel's figure)."
-        ),
-        code("""sig = jnp.geomspace(0.01, 10.0, n_points)
-vs = lrfcal.with_params(v, alpha_per_km=sig)
-uf = lrfcal.max_range_closed_form(vs, "underfilled")
-of = lrfcal.max_range_closed_form(vs, "overfilled")
-fig, ax = plt.subplots(figsize=(7, 4.5))
-for cf, name, col in ((uf, "underfilled V(20)", "C0"), (of, "overfilled V(21)", "C1")):
-    r = np.asarray(cf.range_m) / 1e3; ok = np.asarray(cf.valid)
-    ax.plot(np.where(ok, sig, np.nan), np.where(ok, r, np.nan), "-", color=col, label=name)
-    ax.plot(np.where(~ok, sig, np.nan), np.where(~ok, r, np.nan), "--", color=col)
-ax.plot(sig, lrfcal.max_range(vs).range_m / 1e3, "k:", lw=2, label="unified solver")
-ax.axhline(float(lrfcal.overfill_range(v)) / 1e3, color="gray", lw=0.8)
-ax.set_xscale("log"); ax.set_yscale("log"); ax.set_xlabel("σ [km⁻¹]")
-ax.set_ylabel("R_max [km]"); ax.legend(); ax.grid(alpha=.3); plt.show()"""),
-        md("## Fig. 4: received photons against range (σ = 0.05 km⁻¹), thresholds 3×NEI and 8×NEI"),
-        code("""import tomllib
-doc = tomllib.loads(v.source)
-ext = dict(doc); ext["target"] = {kk: vv for kk, vv in doc["target"].items()
-                                  if kk not in ("width_m", "height_m")}
-ext["target"]["shape"] = "extended"
-uf_scene = lrfcal.parse_scene(ext, "extended")
-r = jnp.geomspace(300.0, 30000.0, n_points)
-fig, ax = plt.subplots(figsize=(7, 4.5))
-for i, e in enumerate((100e-6, 300e-6, 750e-6)):
-    for s, ls, lab in ((uf_scene, "--", "UF"), (v, "-", "OF")):
-        ph = lrfcal.received_signal(lrfcal.with_params(s, **{"transmitter.pulse_energy_J": e}),
-                                    r) / eph
-        ax.loglog(r/1e3, ph, ls, color=f"C{i}", label=f"{e*1e6:.0f} µJ {lab}")
-for nf in (3, 8):
-    ax.axhline(nf * 33, color="k", lw=0.8, ls=":"); ax.text(0.35, nf * 33 * 1.1, f"{nf}×NEI")
-ax.set_xlabel("range [km]"); ax.set_ylabel("received photons"); ax.legend(fontsize=7, ncol=2)
-ax.set_ylim(1, 1e8); ax.grid(alpha=.3); plt.show()"""),
-        md("## Fig. 6 and Fig. 7: R_max against reflectance and against incidence"),
-        code("""fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-rho = jnp.linspace(0.02, 1.0, n_points)
-inc = jnp.linspace(0.0, 85.0, n_points)
-for i, s_km in enumerate((0.01, 0.05, 0.2, 1.0)):
-    vv = lrfcal.with_params(v, alpha_per_km=s_km)
-    axes[0].plot(rho, lrfcal.max_range(lrfcal.with_params(vv, rho=rho)).range_m / 1e3,
-                 color=f"C{i}", label=f"σ = {s_km} km⁻¹")
-    axes[1].plot(inc, lrfcal.max_range(lrfcal.with_params(vv, **{"target.incidence_deg": inc}
-                                                          )).range_m / 1e3, color=f"C{i}")
-axes[1].axvline(50.46, color="gray", ls=":", lw=1); axes[1].text(51, 0.5, "composite 50.5°")
-axes[0].set_xlabel("reflectance ρ"); axes[1].set_xlabel("incidence θ [deg]")
-for a in axes: a.set_ylabel("R_max [km]"); a.grid(alpha=.3)
-axes[0].legend(); plt.show()"""),
-        md(
-            "## Validity check made visible\n\nWhich closed form a user may quote at each "
-            "extinction: the unified root and the valid closed form coincide (flat-top beam)."
-        ),
-        code("""rows = ["| σ (km⁻¹) | unified (m) | UF V(20) (m) | valid | OF V(21) (m) | valid |",
-        "|---|---|---|---|---|---|"]
-for s_km in (0.01, 0.1, 0.5, 1.0, 2.07, 9.71):
-    vv = lrfcal.with_params(v, alpha_per_km=s_km)
-    u, o = lrfcal.max_range_closed_form(vv, "underfilled"), lrfcal.max_range_closed_form(vv,
-                                                                                      "overfilled")
-    rows.append(f"| {s_km} | {float(lrfcal.max_range(vv).range_m):.0f} | {float(u.range_m):.0f}"
-                f" | {bool(u.valid)} | {float(o.range_m):.0f} | {bool(o.valid)} |")
-display(Markdown("\\n".join(rows)))"""),
-    ]
-    return _nb(cells, "Voxtel 2018")
-
-
-# ------------------------------------------------------------------ accuracy vs time
-def accuracy_vs_time(**params):
-    """What accuracy costs: one Pareto figure per knob from the CSVs of ``lrfcal bench``.
-
-    Reads the columns by name (``benchmarks/README.md``): a CSV without them is an error
-    naming the file. Needs the repository's ``benchmarks/`` folder (as ``lrfcal bench``).
-    """
-    p = {"bench_dir": "bench-results"} | params
-    md, code = new_markdown_cell, new_code_cell
-    cells = [
-        md(
-            "# What accuracy costs\n\nReads the CSV files that `lrfcal bench --out DIR` "
-            "writes (one schema for every knob, `benchmarks/README.md`) and draws, per knob, "
-            "the time per item against the error, log-log, with lrfcal's default ringed "
-            "and each baseline's time as a dashed line."
-        ),
-        _params_cell(p),
-        code(
-            SETUP
-            + """
-import sys, pathlib
-try:
-    import benchmarks.schema
-except ImportError:  # not run from the repository root: the editable install's root
-    sys.path.insert(0, str(pathlib.Path(lrfcal.__file__).resolve().parents[2]))
-from benchmarks.pareto import pareto_figure
-from benchmarks.schema import COLUMNS
-from benchmarks.table import markdown, read_dir
-
-tables = read_dir(bench_dir)  # every column by name; a missing one names the file
-print(f"{len(tables)} benchmark tables in {bench_dir}: {', '.join(tables)}")
-print("columns read:", ", ".join(COLUMNS))"""
-        ),
-        md("## The numbers"),
-        code("display(Markdown(markdown(tables)))"),
-        md(
-            "## One trade-off per knob\n\nx: seconds per item (the item is named on the "
-            "axis), y: the error the CSV names; each point is labelled with its setting."
-        ),
-        code("""shown = 0
-for knob, rows in tables.items():
-    fig = pareto_figure(rows)
-    ax = fig.axes[0]
-    print(f"{knob}: x = {ax.get_xlabel()!r}; y = {ax.get_ylabel()!r}")
-    plt.show()
-    shown += 1
-print(f"{shown} trade-off plots")"""),
-    ]
-    return _nb(cells, "Accuracy vs time")
 
 
 ALL = {
@@ -404,6 +40,7 @@ ALL = {
     "kruapech2010": kruapech2010,
     "voxtel2018": voxtel2018,
     "accuracy_vs_time": accuracy_vs_time,
+    "decisions": decisions,
 }
 
 
@@ -431,7 +68,8 @@ def main(argv=None) -> int:
     paths = write_all(Path(args.dir))
     print("wrote", ", ".join(str(p) for p in paths))
     if args.execute_all:
-        from lrfcal.report import execute_notebook, to_html, write_text_atomic
+        from lrfcal._io import atomic_text
+        from lrfcal.notebook_run import execute_notebook, to_html
 
         exe = Path(args.dir) / "executed"
         for name, build in ALL.items():
@@ -446,7 +84,7 @@ def main(argv=None) -> int:
             nb = build(**kw)
             print(f"executing {name} ...", flush=True)
             execute_notebook(nb, timeout=1800)
-            write_text_atomic(exe / f"{name}.html", to_html(nb))
+            atomic_text(exe / f"{name}.html", to_html(nb))
         print(f"executed copies in {exe}")
     return 0
 

@@ -23,6 +23,7 @@ __all__ = [
     "plot_signal_vs_range",
     "plot_forecast_summary",
     "save_figure",
+    "plain_log_axis",
 ]
 
 
@@ -57,7 +58,7 @@ def _axis_label(field: str) -> str:
     return field.replace("_", " ")
 
 
-def _plain_log_axis(ax, x) -> None:
+def plain_log_axis(ax, x) -> None:
     """A log x axis labelled with plain numbers (3, 5, 10, 20; not 3×10⁰): ticks at the
     swept values when there are few of them, else at 1-2-5 steps."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
@@ -114,7 +115,7 @@ def plot_fan(ds, ax=None):
             label=f"median {lab}".strip(),
         )
     if np.all(x > 0):
-        _plain_log_axis(ax, x)
+        plain_log_axis(ax, x)
     ax.set_xlabel(_axis_label(dim))
     ax.set_ylabel("R_max [km]")
     ax.set_title("Maximum range, posterior predictive")

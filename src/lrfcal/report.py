@@ -22,6 +22,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from lrfcal._io import atomic_text  # noqa: E402
+from lrfcal.notebook_run import ReportError, execute_notebook, to_html  # noqa: E402
+from lrfcal.parameters import REPORTED_VARIABLES  # noqa: E402
 
 __all__ = [
     "plot_observations",
@@ -34,6 +36,8 @@ __all__ = [
     "gate_verdict",
     "render_report",
     "ReportError",
+    "execute_notebook",
+    "to_html",
 ]
 
 REPORT_SECTIONS = (
@@ -47,10 +51,6 @@ REPORT_SECTIONS = (
     "8. Uncertainty budget",
     "9. Reproducibility",
 )
-
-
-class ReportError(RuntimeError):
-    """A report could not be produced; the message names the failing cell."""
 
 
 def scene_table(scene) -> str:
@@ -166,14 +166,11 @@ def _scalar_vars(ds, names):
     return out
 
 
-REPORT_VARS = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs", "log_identified")
-
-
 def plot_traces(dt):
     """Trace per chain for each reported parameter."""
     post = dt["posterior"].to_dataset()
     items = _scalar_vars(
-        post, [v for v in REPORT_VARS if v != "log_identified" or post[v].ndim == 2]
+        post, [v for v in REPORTED_VARIABLES if v != "log_identified" or post[v].ndim == 2]
     )
     fig, axes = plt.subplots(
         len(items), 1, figsize=(8, 1.4 * len(items) + 0.5), sharex=True, squeeze=False
@@ -192,8 +189,8 @@ def plot_prior_vs_posterior(dt):
     """Prior and posterior marginals per parameter: how far did the data move each?"""
     post = dt["posterior"].to_dataset()
     prior = dt["prior"].to_dataset()
-    items = _scalar_vars(post, REPORT_VARS)
-    pitems = dict(_scalar_vars(prior, REPORT_VARS))
+    items = _scalar_vars(post, REPORTED_VARIABLES)
+    pitems = dict(_scalar_vars(prior, REPORTED_VARIABLES))
     n = len(items)
     cols = 3
     rows = int(np.ceil(n / cols))
@@ -294,53 +291,6 @@ def reproducibility(dt, paths: dict[str, str] | None = None) -> str:
 
 
 # ------------------------------------------------------------------------ rendering
-def _first_error(nb):
-    for i, cell in enumerate(nb.cells):
-        for out in cell.get("outputs", []):
-            if out.get("output_type") == "error":
-                first = (cell.source.strip().splitlines() or [""])[0][:60]
-                return i, first, out.get("ename", ""), out.get("evalue", "")
-    return None
-
-
-def execute_notebook(nb, *, timeout: int = 600, cwd: str | None = None):
-    """Execute in a fresh kernel; raise ReportError naming the first failing cell."""
-    from nbclient import NotebookClient
-
-    client = NotebookClient(
-        nb,
-        timeout=timeout,
-        kernel_name="python3",
-        # the kernel's own log (e.g. "Kernel is running over TCP without encryption": a
-        # local kernel on loopback) is not the user's business: only errors
-        extra_arguments=["--log-level=ERROR"],
-        allow_errors=True,
-        resources={"metadata": {"path": cwd or os.getcwd()}},
-    )
-    client.execute()
-    err = _first_error(nb)
-    if err is not None:
-        i, first, ename, evalue = err
-        raise ReportError(f"cell {i} ({first!r}) failed: {ename}: {evalue}")
-    return nb
-
-
-def to_html(nb, *, hide_code: bool = False) -> str:
-    """Self-contained HTML (figures embedded as data URIs); ``hide_code`` for customers."""
-    from nbconvert import HTMLExporter
-
-    exporter = HTMLExporter(template_name="lab")
-    exporter.exclude_input_prompt = True
-    exporter.exclude_output_prompt = True
-    exporter.exclude_input = hide_code
-    body, _ = exporter.from_notebook_node(nb)
-    return body
-
-
-def write_text_atomic(path, text: str) -> Path:
-    return atomic_text(path, text)
-
-
 def render_report(
     posterior_path,
     out_html,
@@ -351,10 +301,10 @@ def render_report(
     **params,
 ) -> Path:
     """Run the calibration-report notebook on a posterior file and write HTML atomically."""
-    from lrfcal.notebooks import calibration_report
+    from lrfcal.notebook_report import calibration_report
 
     nb = calibration_report(
         posterior_path=str(posterior_path), scene_path=scene_path, data_path=data_path, **params
     )
     execute_notebook(nb, timeout=timeout)
-    return write_text_atomic(out_html, to_html(nb, hide_code=True))
+    return atomic_text(out_html, to_html(nb, hide_code=True))

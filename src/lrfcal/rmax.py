@@ -41,13 +41,10 @@ import jax
 import jax.numpy as jnp
 
 from lrfcal.effects.atmosphere import extinction_per_m
-from lrfcal.effects.beam import far_field_divergence_sq
-from lrfcal.effects.target import (
-    far_field_coefficient,
-    flat_top_overlap_is_exact,
-    inscribed_radius,
-    projected_area,
-)
+from lrfcal.effects.closed_form import BRACKETS
+from lrfcal.effects.closed_form import log_overfill_range as _log_of
+from lrfcal.effects.closed_form import log_underfill_range as _log_uf
+from lrfcal.effects.target import far_field_coefficient
 from lrfcal.link import (
     log_gain,
     log_gain_at_log_range,
@@ -55,7 +52,6 @@ from lrfcal.link import (
     log_required_gain,
 )
 from lrfcal.scene import Scene
-from lrfcal.special import lambertw
 
 __all__ = [
     "Status",
@@ -130,78 +126,11 @@ class ClosedForm(NamedTuple):
     exact: bool
 
 
-def _lambert_range(log_r0, sigma, half: bool):
-    """log of R0·exp(-W0(c σ R0)), c = 1 or 1/2; log R0 when there is no atmosphere."""
-    if sigma is None:
-        return log_r0
-    c = 0.5 if half else 1.0
-    return log_r0 - lambertw(c * sigma * jnp.exp(log_r0))
-
-
-def _log_uf(a, l_req, sigma):
-    return _lambert_range(0.5 * (a - l_req), sigma, False)
-
-
-def _log_of(a, log_b, l_req, sigma):
-    return _lambert_range(0.25 * (a + log_b - l_req), sigma, True)
-
-
-#: Bracket methods for the Gaussian beam (where the closed forms only bound the root).
-BRACKETS = ("fast", "lambertw", "bounds")
-#: "fast": Winitzki's W0 approximation and one Fritsch step have a relative error below
-#: 2.3e-9 on x in [1e-300, 1e300] (measured against scipy's lambertw on 3e6 points); the
-#: upper end of the bracket adds 1e-8·W of margin so that it stays an upper bound.
-_W_REL_MARGIN = 1e-8
-
-
-def _w0_of_log(t, sign, method: str):
-    """W0(x) for x = sign·e^t, elementwise, without forming e^t where it would overflow.
-
-    ``"fast"``: Winitzki (2003) then one Fritsch step written for log(x/w) - w = 0
-    (quartic: 2e-2 → 2.3e-9 relative); ``"lower"``/``"upper"``: the guaranteed bounds
-    log1p(x) - log1p(log1p(x)) ≤ W0(x) ≤ log1p(x) (x ≥ 0; the upper one for x > -1/e
-    too), one or two logs. |x| < 2e-9 (σ = 0 included): the Taylor series to x⁵ (exact
-    to round-off there). Negative x (σ < 0, unphysical, but a finite difference at
-    σ = 0 steps there): that series for -0.05 < x < 0 (4e-7 relative; the Newton steps
-    remove it), NaN below.
-    """
-    # One exp serves the series and log1p(x); t > 30: log1p(e^t) = t to 1e-13 (and t ≥ W0).
-    e = jnp.exp(jnp.minimum(t, 30.0))
-    l1p = jnp.where(t > 30.0, t, jnp.log1p(sign * e))
-    if method == "upper":  # log1p(x) ≥ W0(x) also for -1/e < x < 0
-        return l1p
-    z = sign * e
-    taylor = z * (1.0 + z * (-1.0 + z * (1.5 + z * (-8.0 / 3.0 + z * (125.0 / 24.0)))))
-    if method == "lower":
-        w = l1p - jnp.log1p(l1p)
-    else:
-        w = l1p * (1.0 - jnp.log1p(l1p) / (2.0 + l1p))
-        t_safe = jnp.where(t < -20.0, 0.0, t)
-        w_safe = jnp.where(t < -20.0, 0.5, w)
-        zn = t_safe - jnp.log(w_safe) - w_safe
-        wp1 = 1.0 + w_safe
-        q = 2.0 * wp1 * (wp1 + (2.0 / 3.0) * zn)
-        w = w_safe * (1.0 + zn / wp1 * (q - zn) / (q - 2.0 * zn))
-    w = jnp.where(sign < 0, jnp.where(t < math.log(0.05), taylor, jnp.nan), w)
-    return jnp.where(t < -20.0, taylor, w)
-
-
-def _lambert_bound(log_r0, sigma, half: bool, method: str):
-    """Bound on log[R0·exp(-W0(cσR0))] (c = 1 or 1/2): an upper bound for ``"fast"`` and
-    ``"lower"`` (W from below, plus the stated margin), a lower one for ``"upper"``."""
-    if sigma is None:
-        return log_r0
-    c = 0.5 if half else 1.0
-    t = jnp.log(c * jnp.abs(sigma)) + log_r0
-    w = _w0_of_log(t, jnp.sign(sigma), method)
-    if method == "fast":
-        eps = jnp.finfo(jnp.result_type(w)).eps
-        w = w - _W_REL_MARGIN * jnp.abs(w) - 8.0 * eps * (1.0 + jnp.abs(log_r0) + jnp.abs(w))
-    return log_r0 - w
-
-
 def _bracket(scene: Scene, l_req, method: str = "fast"):
     """(lo, hi) in log R with h(lo) ≥ 0 ≥ h(hi); equal where the closed form is exact.
+
+    Dispatched to the components: ``scene.target.bracket`` (extended: the exact form),
+    which asks ``scene.beam.bracket`` for a finite target (effects/beam.py).
 
     Extended and flat-top targets: the exact Lambert W forms (lo = hi = the answer). A
     Gaussian beam: hi = min(u_UF, u_OF) bounds the root from above since F ≤ min(1, B/R²);
@@ -214,43 +143,9 @@ def _bracket(scene: Scene, l_req, method: str = "fast"):
     """
     if method not in BRACKETS:
         raise ValueError(f"bracket must be one of {BRACKETS}, got {method!r}")
-    cfg = scene.config
     a = log_range_independent_gain(scene)
     sigma = extinction_per_m(scene)
-    u_uf = _log_uf(a, l_req, sigma)
-    b = far_field_coefficient(scene)
-    if b is None:  # extended target: F = 1, the Lambert W form is exact
-        return u_uf, u_uf
-    log_b = jnp.log(b)
-    if cfg.beam == "flat_top":
-        u_of = _log_of(a, log_b, l_req, sigma)
-        hi = jnp.minimum(u_uf, u_of) if cfg.flat_top_cap else u_of
-        if not flat_top_overlap_is_exact(scene):
-            return hi, hi
-        # exact disc ∩ target overlap: min(1, r_in²/w²) ≤ F ≤ min(1, A/πw²), so the
-        # inscribed disc's Lambert W form bounds the root from below, the capped from above
-        log_b_in = 2.0 * jnp.log(inscribed_radius(scene)) - jnp.log(far_field_divergence_sq(scene))
-        return jnp.minimum(u_uf, _log_of(a, log_b_in, l_req, sigma)), hi
-    # Gaussian: F ≥ 1 - exp(-2 r_in²/w²) ≥ ½·min(1, r_in²/w0²)·min(1, r_in²/(θ_eff² R²)).
-    r_in2 = jnp.square(inscribed_radius(scene))
-    a_lo = a + math.log(0.5)
-    if cfg.waist:
-        a_lo = a_lo + jnp.minimum(0.0, jnp.log(r_in2) - 2.0 * jnp.log(scene.params["waist_m"]))
-    log_b_in = jnp.log(r_in2) - jnp.log(far_field_divergence_sq(scene))
-    uf0, of0 = 0.5 * (a - l_req), 0.25 * (a + log_b - l_req)
-    uf0_lo, of0_lo = 0.5 * (a_lo - l_req), 0.25 * (a_lo + log_b_in - l_req)
-    if method == "lambertw":
-        hi = jnp.minimum(_log_uf(a, l_req, sigma), _log_of(a, log_b, l_req, sigma))
-        lo = jnp.minimum(_log_uf(a_lo, l_req, sigma), _log_of(a_lo, log_b_in, l_req, sigma))
-        return lo, hi
-    w_hi = "fast" if method == "fast" else "lower"
-    hi = jnp.minimum(
-        _lambert_bound(uf0, sigma, False, w_hi), _lambert_bound(of0, sigma, True, w_hi)
-    )
-    lo = jnp.minimum(
-        _lambert_bound(uf0_lo, sigma, False, "upper"), _lambert_bound(of0_lo, sigma, True, "upper")
-    )
-    return lo, hi
+    return scene.target.bracket(scene.beam, a, l_req, sigma, method)
 
 
 def _residual(scene, offset, u):
@@ -334,6 +229,11 @@ def solve_log_range(
     res = jax.lax.stop_gradient(_residual(safe, offset, u))
     l_req = jax.lax.stop_gradient(log_required_gain(safe) + offset)
     eps = jnp.finfo(u.dtype).eps
+    # Converged means |log G(u) - l_req| within 256 eps of the scale of l_req. The floor
+    # is rounding: |d log G/d log R| · ulp(u)/2 (slope 2..4 plus 2αR) plus the rounding of
+    # the log-gain terms. Measured (float64, default Newton steps): at most 1.1 eps ·
+    # max(1, |l_req|) over 175 roots (the bundled scenes × C in [1e-3, 1] × α in
+    # {0, 0.01, 0.1, 1, 5} km⁻¹); 256 = 2^8 is a margin of ~200 over that, not a bound.
     tol = 256.0 * eps * jnp.maximum(1.0, jnp.abs(l_req))
     status = jnp.where(
         jnp.isfinite(u) & (jnp.abs(res) <= tol), Status.SUCCESS, Status.NOT_CONVERGED
@@ -373,10 +273,10 @@ def max_range(
 def overfill_range(scene: Scene):
     """V(7): R_OF = sqrt(A cos θ/(πφ²)) [m], the range where the flat-top spot fills
     the projected target (cos θ included only when the tilt foreshortens the target)."""
-    area = projected_area(scene)
+    area = scene.target.projected_area()
     if area is None:
         return jnp.inf
-    return jnp.sqrt(area / (math.pi * far_field_divergence_sq(scene)))
+    return jnp.sqrt(area / (math.pi * scene.beam.divergence_sq()))
 
 
 def crossover_range(scene: Scene):
@@ -399,9 +299,7 @@ def max_range_closed_form(scene: Scene, regime: str = "underfilled") -> ClosedFo
     sigma = extinction_per_m(scene)
     b = far_field_coefficient(scene)
     cfg = scene.config
-    exact = cfg.shape == "extended" or (
-        cfg.beam == "flat_top" and not flat_top_overlap_is_exact(scene)
-    )
+    exact = scene.target.closed_form_exact(scene.beam)
     if regime == "underfilled":
         r = jnp.exp(_log_uf(a, l_req, sigma))
         valid = jnp.ones_like(r, bool) if b is None else r <= jnp.sqrt(b)
@@ -410,7 +308,7 @@ def max_range_closed_form(scene: Scene, regime: str = "underfilled") -> ClosedFo
         if b is None:
             raise ValueError(f"{cfg.name}: an extended target is never overfilled")
         r = jnp.exp(_log_of(a, jnp.log(b), l_req, sigma))
-        valid = (r >= jnp.sqrt(b)) | (cfg.beam == "flat_top" and not cfg.flat_top_cap)
+        valid = (r >= jnp.sqrt(b)) | (not scene.beam.caps_fraction)
         return ClosedForm(r, valid, exact)
     raise ValueError(f"regime must be 'underfilled' or 'overfilled', got {regime!r}")
 

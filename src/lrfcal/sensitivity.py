@@ -14,10 +14,9 @@ import math
 
 import numpy as np
 
-__all__ = ["PARAMS", "sobol_first_order", "uncertainty_budget"]
+from lrfcal.parameters import PHYSICAL_PARAMETERS, RIDGE_PARAMETERS
 
-#: The calibrated physical parameters (mission names) a budget may name.
-PARAMS = ("C", "rho", "alpha_per_km", "cos_phi")
+__all__ = ["sobol_first_order", "uncertainty_budget"]
 
 
 def sobol_first_order(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> float:
@@ -57,10 +56,10 @@ def uncertainty_budget(draws: dict[str, np.ndarray], log_r: np.ndarray, exclude=
     input of its own, which is the honest way to read the ridge.
     """
     out = {}
-    for k in PARAMS:
+    for k in PHYSICAL_PARAMETERS:
         if k in draws and k not in exclude and np.ptp(draws[k]) > 0:
             out[k] = sobol_first_order(draws[k], log_r)
-    comb = [draws[k] for k in ("C", "rho", "cos_phi") if k in draws]
+    comb = [draws[k] for k in RIDGE_PARAMETERS if k in draws]
     if len(comb) >= 2:
         out["log_identified"] = sobol_first_order(np.sum(np.log(comb), axis=0), log_r)
     return out

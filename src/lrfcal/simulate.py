@@ -16,6 +16,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from lrfcal import schema
 from lrfcal._io import atomic_text
 from lrfcal.inference import observation
 from lrfcal.rmax import Status, max_range
@@ -123,7 +124,8 @@ def simulate(
     if alphas:
         tr["alpha_per_km"] = alphas
     elif "extinction_per_m" in base.params:
-        tr["alpha_per_km"] = float(base.params["extinction_per_m"]) * 1e3
+        alpha_m = float(base.params["extinction_per_m"])
+        tr["alpha_per_km"] = float(schema.to_file("atmosphere.extinction_per_km", alpha_m))
     return rows, tr
 
 

@@ -3,10 +3,17 @@
 σ comes from a value, a named condition of Voxtel's Table 2 (1534 nm), or a
 visibility model σ(λ) = (3.912/V)(λ/550 nm)^(-q) with Kim's or Kruse's q. Refraction
 (V(26)) biases the *reported* range by the ratio of true to assumed refractive index.
+
+The atmosphere a scene names is a component (:class:`ExtinctionAtmosphere`,
+:class:`VisibilityAtmosphere`, an :class:`equinox.Module` each); ``scene.atmosphere``
+is None without one, so nothing of it is traced.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import equinox as eqx
 import jax.numpy as jnp
 
 #: Voxtel (2018) Table 2, attenuation coefficients at 1534 nm [km^-1]. The same numbers,
@@ -64,19 +71,64 @@ def extinction_from_visibility(visibility_m, wavelength_m, model: str):
     return sigma_per_km * 1e-3
 
 
-def extinction_per_m(scene):
-    """The scene's one-way extinction coefficient σ [m^-1] (0 if no atmosphere)."""
-    cfg, p = scene.config, scene.params
-    if cfg.atmosphere == "extinction":
-        return p["extinction_per_m"]
-    if cfg.atmosphere == "visibility":
-        return extinction_from_visibility(
-            p["visibility_m"], p["wavelength_m"], cfg.visibility_model
+class ExtinctionAtmosphere(eqx.Module):
+    """σ given directly (a value or a named Table 2 condition) [m^-1]."""
+
+    sigma_per_m: Any
+
+    def extinction_per_m(self):
+        """One-way extinction coefficient σ [m^-1]."""
+        return self.sigma_per_m
+
+
+class VisibilityAtmosphere(eqx.Module):
+    """σ(λ) from meteorological visibility [m] at wavelength [m], Kim's or Kruse's q."""
+
+    visibility_m: Any
+    wavelength_m: Any
+    model: str = eqx.field(static=True, default="kim")
+
+    def extinction_per_m(self):
+        """One-way extinction coefficient σ [m^-1] (:func:`extinction_from_visibility`)."""
+        return extinction_from_visibility(self.visibility_m, self.wavelength_m, self.model)
+
+
+def atmosphere_component(params, config) -> ExtinctionAtmosphere | VisibilityAtmosphere | None:
+    """The atmosphere a scene names, from its params (SI units); None if it has none."""
+    if config.atmosphere == "extinction":
+        return ExtinctionAtmosphere(params["extinction_per_m"])
+    if config.atmosphere == "visibility":
+        return VisibilityAtmosphere(
+            params["visibility_m"], params["wavelength_m"], config.visibility_model
         )
     return None
+
+
+def extinction_per_m(scene):
+    """The scene's one-way extinction coefficient σ [m^-1]; None if no atmosphere."""
+    atm = scene.atmosphere
+    return None if atm is None else atm.extinction_per_m()
+
+
+class Refraction(eqx.Module):
+    """The air's refractive index n against the one the LRF assumes (V(1), V(26))."""
+
+    refractive_index: Any
+    assumed_refractive_index: Any
+
+    def reported_range_factor(self):
+        """Reported/true range, n/n_assumed [1] (≈ 1 + Δn)."""
+        return self.refractive_index / self.assumed_refractive_index
+
+
+def refraction_component(params, config) -> Refraction | None:
+    """The scene's refraction effect from its params, or None without one."""
+    if not config.refraction:
+        return None
+    return Refraction(params["refractive_index"], params["assumed_refractive_index"])
 
 
 def reported_range_factor(scene):
     """Reported/true range, n/n_assumed, from V(1) with c/(2n) (≈ 1 + Δn, V(26))."""
     p = scene.params
-    return p["refractive_index"] / p["assumed_refractive_index"]
+    return Refraction(p["refractive_index"], p["assumed_refractive_index"]).reported_range_factor()

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy import special as jsp_special
 
-from lrfcal.effects.target import _rect_half
+from lrfcal.effects.target import RectangleTarget
 
 __all__ = ["offset_fraction_nodes"]
 
@@ -150,48 +150,60 @@ def offset_fraction_nodes(scene, range_m, w2, ratio_per_fraction):
     dtype = jnp.result_type(w, sigma, c)
     f_hi = (1.0 + 6.0 / nf) / c
     f_lo = jnp.maximum(1.0 - 6.0 / nf, 0.0) / c
-    gauss = math.sqrt(2.0 / math.pi)  # 2φ(z): both signs of an axis
-    if cfg.shape == "rectangle":
-        a, b = _rect_half(scene)
-        a, b, w, sigma, f_hi, f_lo = jnp.broadcast_arrays(a, b, w, sigma, f_hi, f_lo)
-        fy0 = jsp_special.erf(math.sqrt(2.0) * b / w)  # the largest y factor
-        x_end = a + _EDGE * w
+    if isinstance(scene.target, RectangleTarget):
+        return _rectangle_nodes(scene.target, w, sigma, f_hi, f_lo, n, dtype)
+    return _disc_nodes(p["radius_m"], w, sigma, f_hi, f_lo, n, dtype)
 
-        def fx_of(x):
-            return _edge_fraction(a, x, w)
 
-        ex = _edges(
-            sigma,
-            x_end,
-            _invert_decreasing(fx_of, f_hi / fy0, x_end),
-            _invert_decreasing(fx_of, f_lo / fy0, x_end),
-        )
-        zx, wx = _rule(ex, n, dtype)
-        fx = _edge_fraction(a[..., None], sigma[..., None] * zx, w[..., None])
-        px = _normalised(gauss * jnp.exp(-0.5 * jnp.square(zx)) * wx, ex, "gauss")
-        # y given each x node: its own step, where fx·fy crosses the levels
-        tiny = jnp.finfo(dtype).tiny
-        fxs = jnp.maximum(fx, tiny)
-        b_, w_, s_ = (v[..., None] for v in (b, w, sigma))
-        y_end = b_ + _EDGE * w_
+#: 2φ(z): the density of an axis offset, both signs.
+_GAUSS = math.sqrt(2.0 / math.pi)
 
-        def fy_of(y):
-            return _edge_fraction(b_, y, w_)
 
-        ey = _edges(
-            s_,
-            y_end,
-            _invert_decreasing(fy_of, f_hi[..., None] / fxs, jnp.broadcast_to(y_end, fx.shape)),
-            _invert_decreasing(fy_of, f_lo[..., None] / fxs, jnp.broadcast_to(y_end, fx.shape)),
-        )
-        zy, wy = _rule(ey, n, dtype)  # (..., Kx, Ky)
-        fy = _edge_fraction(b_[..., None], s_[..., None] * zy, w_[..., None])
-        py = _normalised(gauss * jnp.exp(-0.5 * jnp.square(zy)) * wy, ey, "gauss")
-        frac = fx[..., :, None] * fy
-        prob = px[..., :, None] * py
-        shape = frac.shape[:-2] + (frac.shape[-2] * frac.shape[-1],)
-        return frac.reshape(shape), prob.reshape(shape)
-    r = p["radius_m"]
+def _rectangle_nodes(target, w, sigma, f_hi, f_lo, n, dtype):
+    """offset_fraction_nodes on a rectangle: x nodes, then y nodes given each x."""
+    a, b = target.a, target.b
+    a, b, w, sigma, f_hi, f_lo = jnp.broadcast_arrays(a, b, w, sigma, f_hi, f_lo)
+    fy0 = jsp_special.erf(math.sqrt(2.0) * b / w)  # the largest y factor
+    x_end = a + _EDGE * w
+
+    def fx_of(x):
+        return _edge_fraction(a, x, w)
+
+    ex = _edges(
+        sigma,
+        x_end,
+        _invert_decreasing(fx_of, f_hi / fy0, x_end),
+        _invert_decreasing(fx_of, f_lo / fy0, x_end),
+    )
+    zx, wx = _rule(ex, n, dtype)
+    fx = _edge_fraction(a[..., None], sigma[..., None] * zx, w[..., None])
+    px = _normalised(_GAUSS * jnp.exp(-0.5 * jnp.square(zx)) * wx, ex, "gauss")
+    # y given each x node: its own step, where fx·fy crosses the levels
+    tiny = jnp.finfo(dtype).tiny
+    fxs = jnp.maximum(fx, tiny)
+    b_, w_, s_ = (v[..., None] for v in (b, w, sigma))
+    y_end = b_ + _EDGE * w_
+
+    def fy_of(y):
+        return _edge_fraction(b_, y, w_)
+
+    ey = _edges(
+        s_,
+        y_end,
+        _invert_decreasing(fy_of, f_hi[..., None] / fxs, jnp.broadcast_to(y_end, fx.shape)),
+        _invert_decreasing(fy_of, f_lo[..., None] / fxs, jnp.broadcast_to(y_end, fx.shape)),
+    )
+    zy, wy = _rule(ey, n, dtype)  # (..., Kx, Ky)
+    fy = _edge_fraction(b_[..., None], s_[..., None] * zy, w_[..., None])
+    py = _normalised(_GAUSS * jnp.exp(-0.5 * jnp.square(zy)) * wy, ey, "gauss")
+    frac = fx[..., :, None] * fy
+    prob = px[..., :, None] * py
+    shape = frac.shape[:-2] + (frac.shape[-2] * frac.shape[-1],)
+    return frac.reshape(shape), prob.reshape(shape)
+
+
+def _disc_nodes(r, w, sigma, f_hi, f_lo, n, dtype):
+    """offset_fraction_nodes on an untilted circle: radial nodes (Rayleigh offset)."""
     r, w, sigma, f_hi, f_lo = jnp.broadcast_arrays(r, w, sigma, f_hi, f_lo)
     m = 2 * n
     x_end = r + _EDGE * w

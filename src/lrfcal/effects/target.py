@@ -17,73 +17,234 @@ With ``tilt_shrinks_target`` the incidence cosine foreshortens one axis: the hei
 a rectangle, the second semi-axis of an ellipse, and one radius of a circle (which then
 becomes an ellipse). Everything is computed in log space; ``1 - exp(-x)`` is never
 formed (see :func:`lrfcal.special.log1mexp`).
+
+Each target is a small :class:`equinox.Module` (:class:`ExtendedTarget`,
+:class:`CircleTarget`, :class:`EllipseTarget`, :class:`RectangleTarget`) holding its
+half-axes [m] (already foreshortened): a tilted circle *is* an ellipse. F(R) is a
+double dispatch: ``target.log_fraction(beam, log_r)`` asks the beam, which calls the
+target's method for that beam (``gaussian_log_fraction``, ``flat_top_exact_log_fraction``
+or the capped form from ``projected_area``). No string is compared while tracing;
+:func:`target_component` reads the config once, and ``scene.target`` is that.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, ClassVar
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy import special as jsp_special
 
-from lrfcal.effects.beam import beam_radius_sq, log_beam_radius_sq
+from lrfcal.effects.closed_form import log_underfill_range
 from lrfcal.effects.overlap import log_ellipse_fraction, log_rectangle_fraction
 from lrfcal.special import log1mexp, log_erf
 
+__all__ = [
+    "ExtendedTarget",
+    "CircleTarget",
+    "EllipseTarget",
+    "RectangleTarget",
+    "target_component",
+    "rectangle_half_sides",
+    "projected_area",
+    "inscribed_radius",
+    "flat_top_overlap_is_exact",
+    "fraction_on_target",
+    "log_fraction_on_target",
+    "far_field_coefficient",
+]
 
-def _tilted(scene) -> bool:
-    return scene.config.tilt_shrinks_target
 
+class ExtendedTarget(eqx.Module):
+    """A target larger than the beam at every range: F = 1, so every method is None."""
 
-def _ellipse_axes(scene):
-    """Semi-axes (a, b) of the target's projection when it is elliptical, else None."""
-    p, cfg = scene.params, scene.config
-    if cfg.shape == "ellipse":
-        a, b = p["semi_a_m"], p["semi_b_m"]
-    elif cfg.shape == "circle" and _tilted(scene):
-        a, b = p["radius_m"], p["radius_m"]
-    else:
+    def projected_area(self):
         return None
-    if _tilted(scene):
-        b = b * p["cos_phi"]
-    return a, b
+
+    def inscribed_radius(self):
+        return None
+
+    def fraction(self, beam, r):
+        return None
+
+    def log_fraction(self, beam, log_r):
+        return None
+
+    def far_field_coefficient(self, beam):
+        return None
+
+    def closed_form_exact(self, beam) -> bool:
+        return True
+
+    def bracket(self, beam, a, l_req, sigma, method: str):
+        """The underfilled Lambert W form is exact: (lo, hi) = (u_UF, u_UF) [log m]."""
+        u_uf = log_underfill_range(a, l_req, sigma)
+        return u_uf, u_uf
 
 
-def _rect_half(scene):
-    p = scene.params
-    a, b = 0.5 * p["width_m"], 0.5 * p["height_m"]
-    if _tilted(scene):
-        b = b * p["cos_phi"]
-    return a, b
+class _FiniteTarget(eqx.Module):
+    """What every finite target shares: the beam decides how F is formed."""
+
+    #: Whether effects/overlap.py has the exact flat-top disc ∩ target area.
+    has_exact_overlap: ClassVar[bool] = True
+
+    def fraction(self, beam, r):
+        """F(R) for R [m] where no log is needed, else None."""
+        return beam.fraction(self, r)
+
+    def log_fraction(self, beam, log_r):
+        """log F(R) for log R [log m]."""
+        return beam.log_fraction(self, log_r)
+
+    def far_field_coefficient(self, beam):
+        """B [m²] with F ≤ min(1, B/R²) and F ~ B/R² far out."""
+        return beam.far_field_coefficient(self)
+
+    def closed_form_exact(self, beam) -> bool:
+        return beam.closed_form_exact(self)
+
+    def bracket(self, beam, a, l_req, sigma, method: str):
+        """(lo, hi) in log R around the root, from the beam's bounds on F."""
+        return beam.bracket(self, a, l_req, sigma, method)
+
+
+class CircleTarget(_FiniteTarget):
+    """An untilted disc of radius ``radius_m`` [m] (K(18))."""
+
+    radius_m: Any
+    #: The capped flat-top form min(1, r²/w²) is already exact for a centred disc.
+    has_exact_overlap: ClassVar[bool] = False
+
+    def projected_area(self):
+        return math.pi * jnp.square(self.radius_m)
+
+    def inscribed_radius(self):
+        return self.radius_m
+
+    def gaussian_fraction(self, beam, r):
+        """1 - exp(-2r²/w²) as -expm1(-x), x capped at 50 (F is 1 to round-off beyond)."""
+        x = 2.0 * jnp.square(self.radius_m) / beam.radius_sq(r)
+        return -jnp.expm1(-jnp.minimum(x, 50.0))
+
+    def gaussian_log_fraction(self, beam, log_r):
+        return _log1mexp_of_log(
+            math.log(2.0) + 2.0 * jnp.log(self.radius_m) - beam.log_radius_sq(log_r)
+        )
+
+
+class EllipseTarget(_FiniteTarget):
+    """An ellipse of semi-axes ``a``, ``b`` [m] (a tilted circle included).
+
+    ``method``: "quadrature" (exact, ``nodes`` per rule) or "equal_area" (the circle of
+    the same area, exact in both limits)."""
+
+    a: Any
+    b: Any
+    method: str = eqx.field(static=True, default="quadrature")
+    nodes: int = eqx.field(static=True, default=16)
+
+    def projected_area(self):
+        return math.pi * self.a * self.b
+
+    def inscribed_radius(self):
+        return jnp.minimum(self.a, self.b)
+
+    def flat_top_exact_log_fraction(self, log_w2):
+        return log_ellipse_fraction(self.a, self.b, log_w2)
+
+    def gaussian_fraction(self, beam, r):
+        if self.method != "equal_area":
+            return None
+        x = 2.0 * self.a * self.b / beam.radius_sq(r)
+        return -jnp.expm1(-jnp.minimum(x, 50.0))
+
+    def gaussian_log_fraction(self, beam, log_r):
+        a, b = self.a, self.b
+        if self.method == "equal_area":
+            return _log1mexp_of_log(
+                math.log(2.0) + jnp.log(a) + jnp.log(b) - beam.log_radius_sq(log_r)
+            )
+        log_w2 = beam.log_radius_sq(log_r)
+        log_w2 = jnp.broadcast_to(
+            log_w2, jnp.broadcast_shapes(jnp.shape(log_w2), jnp.shape(a), jnp.shape(b))
+        )
+        return _log_ellipse_quadrature(a, b, log_w2, self.nodes)
+
+
+class RectangleTarget(_FiniteTarget):
+    """A rectangle of half-width ``a`` and half-height ``b`` [m] (V(14))."""
+
+    a: Any
+    b: Any
+
+    def projected_area(self):
+        return 4.0 * self.a * self.b
+
+    def inscribed_radius(self):
+        return jnp.minimum(self.a, self.b)
+
+    def flat_top_exact_log_fraction(self, log_w2):
+        return log_rectangle_fraction(self.a, self.b, log_w2)
+
+    def gaussian_fraction(self, beam, r):
+        """erf(√2a/w)·erf(√2b/w), exact."""
+        inv_w = jax.lax.rsqrt(beam.radius_sq(r))
+        return jsp_special.erf(math.sqrt(2.0) * self.a * inv_w) * jsp_special.erf(
+            math.sqrt(2.0) * self.b * inv_w
+        )
+
+    def gaussian_log_fraction(self, beam, log_r):
+        half_log_w2 = 0.5 * beam.log_radius_sq(log_r)
+        ua = jnp.exp(jnp.log(math.sqrt(2.0) * self.a) - half_log_w2)
+        ub = jnp.exp(jnp.log(math.sqrt(2.0) * self.b) - half_log_w2)
+        return log_erf(ua) + log_erf(ub)
+
+
+Target = ExtendedTarget | CircleTarget | EllipseTarget | RectangleTarget
+
+
+def target_component(params, config) -> Target:
+    """The target a scene names, its half-axes from ``params`` [m]: with
+    ``tilt_shrinks_target`` the incidence cosine foreshortens the second axis (the
+    height of a rectangle, b of an ellipse, one radius of a circle, which then becomes
+    an ellipse)."""
+    shape, tilt = config.shape, config.tilt_shrinks_target
+    if shape == "extended":
+        return ExtendedTarget()
+    if shape == "rectangle":
+        a, b = 0.5 * params["width_m"], 0.5 * params["height_m"]
+    elif shape == "ellipse":
+        a, b = params["semi_a_m"], params["semi_b_m"]
+    elif tilt:  # circle
+        a, b = params["radius_m"], params["radius_m"]
+    else:
+        return CircleTarget(params["radius_m"])
+    if tilt:
+        b = b * params["cos_phi"]
+    if shape == "rectangle":
+        return RectangleTarget(a, b)
+    return EllipseTarget(a, b, config.ellipse_method, config.ellipse_nodes)
+
+
+def rectangle_half_sides(scene):
+    """Half-width and half-height [m] of a rectangle target; the height foreshortened
+    by cos φ when the scene tilts the target (``tilt_shrinks_target``)."""
+    t = scene.target
+    return t.a, t.b
 
 
 def projected_area(scene):
-    """Area of the target's projection onto the beam-normal plane [m²] (V(6)-(7))."""
-    shape = scene.config.shape
-    if shape == "extended":
-        return None
-    if shape == "rectangle":
-        a, b = _rect_half(scene)
-        return 4.0 * a * b
-    ax = _ellipse_axes(scene)
-    if ax is not None:
-        return math.pi * ax[0] * ax[1]
-    return math.pi * jnp.square(scene.params["radius_m"])
+    """Area of the target's projection onto the beam-normal plane [m²] (V(6)-(7)); None
+    for an extended target."""
+    return scene.target.projected_area()
 
 
 def inscribed_radius(scene):
     """Radius of the largest centred disc inside the projection [m] (bracket bound)."""
-    shape = scene.config.shape
-    if shape == "extended":
-        return None
-    if shape == "rectangle":
-        return jnp.minimum(*_rect_half(scene))
-    ax = _ellipse_axes(scene)
-    if ax is not None:
-        return jnp.minimum(*ax)
-    return scene.params["radius_m"]
+    return scene.target.inscribed_radius()
 
 
 def _log1mexp_of_log(log_x):
@@ -188,12 +349,8 @@ def flat_top_overlap_is_exact(scene) -> bool:
     """Whether F(R) of this flat-top scene is the exact disc ∩ target area
     (effects/overlap.py) rather than min(1, A/πw²). A centred, untilted circle needs no
     special case: there the capped form is exact."""
-    cfg = scene.config
-    return (
-        cfg.beam == "flat_top"
-        and cfg.flat_top_overlap == "exact"
-        and (cfg.shape == "rectangle" or _ellipse_axes(scene) is not None)
-    )
+    target = scene.target
+    return isinstance(target, _FiniteTarget) and scene.beam.overlap_is_exact(target)
 
 
 def fraction_on_target(scene, r):
@@ -207,78 +364,24 @@ def fraction_on_target(scene, r):
     with x capped at 50 (beyond, F is 1 to round-off and its gradient 0). x could only
     underflow ~1e150 target radii away.
     """
-    cfg, p = scene.config, scene.params
-    if cfg.shape == "extended" or cfg.beam != "gaussian":
-        return None
-    if cfg.shape == "rectangle":
-        a, b = _rect_half(scene)
-        inv_w = jax.lax.rsqrt(beam_radius_sq(scene, r))
-        return jsp_special.erf(math.sqrt(2.0) * a * inv_w) * jsp_special.erf(
-            math.sqrt(2.0) * b * inv_w
-        )
-    ax = _ellipse_axes(scene)
-    if ax is None:  # untilted circle, K(18)
-        x = 2.0 * jnp.square(p["radius_m"]) / beam_radius_sq(scene, r)
-    elif cfg.ellipse_method == "equal_area":
-        x = 2.0 * ax[0] * ax[1] / beam_radius_sq(scene, r)
-    else:
-        return None
-    return -jnp.expm1(-jnp.minimum(x, 50.0))
+    return scene.target.fraction(scene.beam, r)
 
 
 def log_fraction_on_target(scene, log_r):
     """log F(R) for log R [log m], accurate in relative terms for any R (log space).
 
-    Returns None for an extended target (F = 1).
+    Returns None for an extended target (F = 1). The link's hot path uses
+    :func:`fraction_on_target` where it exists, whose absolute error in log G is at
+    round-off; this is the relative-accuracy form at both extremes (PHYSICS.md §8).
     """
-    cfg = scene.config
-    if cfg.shape == "extended":
-        return None
-    if cfg.beam == "flat_top":
-        log_w2 = log_beam_radius_sq(scene, log_r)
-        if flat_top_overlap_is_exact(scene):
-            if cfg.shape == "rectangle":
-                return log_rectangle_fraction(*_rect_half(scene), log_w2)
-            return log_ellipse_fraction(*_ellipse_axes(scene), log_w2)
-        log_f = jnp.log(projected_area(scene)) - math.log(math.pi) - log_w2
-        return jnp.minimum(log_f, 0.0) if cfg.flat_top_cap else log_f
-    p = scene.params
-    ax = _ellipse_axes(scene)
-    if cfg.shape == "rectangle":
-        a, b = _rect_half(scene)
-        half_log_w2 = 0.5 * log_beam_radius_sq(scene, log_r)
-        ua = jnp.exp(jnp.log(math.sqrt(2.0) * a) - half_log_w2)
-        ub = jnp.exp(jnp.log(math.sqrt(2.0) * b) - half_log_w2)
-        return log_erf(ua) + log_erf(ub)
-    # Relative accuracy of log F itself at both extremes of x (PHYSICS.md §8): the
-    # log-space forms. The link's hot path uses fraction_on_target instead, whose
-    # absolute error in log G is at round-off.
-    if ax is None:  # untilted circle, K(18)
-        return _log1mexp_of_log(
-            math.log(2.0) + 2.0 * jnp.log(p["radius_m"]) - log_beam_radius_sq(scene, log_r)
-        )
-    a, b = ax
-    if cfg.ellipse_method == "equal_area":
-        return _log1mexp_of_log(
-            math.log(2.0) + jnp.log(a) + jnp.log(b) - log_beam_radius_sq(scene, log_r)
-        )
-    log_w2 = log_beam_radius_sq(scene, log_r)
-    log_w2 = jnp.broadcast_to(
-        log_w2, jnp.broadcast_shapes(jnp.shape(log_w2), jnp.shape(a), jnp.shape(b))
-    )
-    return _log_ellipse_quadrature(a, b, log_w2, cfg.ellipse_nodes)
+    return scene.target.log_fraction(scene.beam, log_r)
 
 
 def far_field_coefficient(scene):
-    """B with F ≤ min(1, B/R²) for every R, and F ~ B/R² far out [m²].
+    """B with F ≤ min(1, B/R²) for every R, and F ~ B/R² far out [m²]; None for an
+    extended target.
 
     Gaussian: B = 2A/(πθ_eff²) (the peak is twice the flat-top mean); flat-top:
     B = A/(πθ²), which makes √B Voxtel's R_OF, V(7).
     """
-    from lrfcal.effects.beam import far_field_divergence_sq
-
-    area = projected_area(scene)
-    if area is None:
-        return None
-    factor = 2.0 if scene.config.beam == "gaussian" else 1.0
-    return factor * area / (math.pi * far_field_divergence_sq(scene))
+    return scene.target.far_field_coefficient(scene.beam)

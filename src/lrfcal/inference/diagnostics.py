@@ -14,6 +14,8 @@ import json
 import arviz_stats as az
 import numpy as np
 
+from lrfcal.parameters import REPORTED_VARIABLES, RIDGE_PARAMETERS
+
 __all__ = [
     "gate",
     "identifiability",
@@ -27,12 +29,11 @@ __all__ = [
 RHAT_MAX = 1.01
 ESS_PER_CHAIN = 100
 EBFMI_MIN = 0.3
-REPORTED = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs", "log_identified")
 
 
 def _vars(dt) -> list[str]:
     post = dt["posterior"]
-    return [v for v in REPORTED if v in post.data_vars and post[v].ndim <= 3]
+    return [v for v in REPORTED_VARIABLES if v in post.data_vars and post[v].ndim <= 3]
 
 
 def _settings(dt) -> dict:
@@ -141,10 +142,6 @@ def gate(dt) -> dict:
     return {"passed": not failures, "failures": failures, "checks": checks}
 
 
-#: C, ρ and cos φ enter the range equation only as the product C·ρ·cos φ (PHYSICS.md §6).
-RIDGE = ("C", "rho", "cos_phi")
-
-
 def verdict(name: str, contraction: float, context: dict) -> str:
     """What a contraction says, in words. ``context``: the ``ridge`` components that are
     free, ``n_obs`` and whether the sampler ``gate_failed`` (see :func:`identifiability`).
@@ -159,7 +156,7 @@ def verdict(name: str, contraction: float, context: dict) -> str:
         return "not identified: one row cannot set a scatter"
     if context.get("n_obs", 2) < 2 and name != "log_identified":
         return "not separable: one row fixes only one combination of the parameters"
-    if name in RIDGE and len(context.get("ridge", ())) >= 2:
+    if name in RIDGE_PARAMETERS and len(context.get("ridge", ())) >= 2:
         return "not separable: the data constrain only C·ρ·cos φ"
     if not np.isfinite(contraction):
         return "undetermined: posterior spread not finite"
@@ -181,7 +178,7 @@ def identifiability(dt) -> dict:
     n_draws = post.sizes["chain"] * post.sizes["draw"]
     if "constant_data" in dt.children and "row_kind" in dt["constant_data"].data_vars:
         out["n_obs"] = int(dt["constant_data"]["row_kind"].size)
-    out["ridge"] = [v for v in RIDGE if v in post.data_vars]
+    out["ridge"] = [v for v in RIDGE_PARAMETERS if v in post.data_vars]
     g = json.loads(dt.attrs["gate"]) if "gate" in dt.attrs else gate(dt)
     out["gate_failed"] = not g["passed"]
     for v in _vars(dt):
@@ -200,7 +197,7 @@ def identifiability(dt) -> dict:
             entry["coords"] = [str(c) for c in post[v].coords[dims[0]].values]
             entry["dim"] = dims[0]
         out["parameters"][v] = entry
-    comps = [v for v in ("C", "rho", "cos_phi") if v in post.data_vars and post[v].ndim == 2]
+    comps = [v for v in RIDGE_PARAMETERS if v in post.data_vars and post[v].ndim == 2]
     if len(comps) >= 2 and n_draws > 2:
         m = np.stack([np.log(post[v].values.ravel()) for v in comps])
         cc = np.corrcoef(m)

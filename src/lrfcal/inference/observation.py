@@ -14,9 +14,11 @@ Without ``[atmosphere] refractive_index`` the factor is exactly 1 and nothing is
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
 import jax.numpy as jnp
 
-from lrfcal.detection import detection_probability
+from lrfcal.detection import detection_probability, range_at_probability
 from lrfcal.effects.atmosphere import reported_range_factor
 from lrfcal.rmax import DEFAULT_NEWTON_STEPS, solve_log_range
 from lrfcal.scene import Scene, with_params
@@ -27,6 +29,7 @@ __all__ = [
     "true_range_m",
     "reported_range_m",
     "detection_probability_reported",
+    "reported_range_at_probability",
     "scene_with_values",
 ]
 
@@ -61,6 +64,26 @@ def log_reported_max_range(scene: Scene, *, newton_steps: int = DEFAULT_NEWTON_S
 def detection_probability_reported(scene: Scene, reported_range_m):
     """P_d at a *reported* range (the range in a trial row or a forecast grid)."""
     return detection_probability(scene, true_range_m(scene, reported_range_m))
+
+
+def reported_range_at_probability(
+    scene: Scene, p: float, *, sigma=None, newton_steps: int = DEFAULT_NEWTON_STEPS
+):
+    """Reported R_p [m]: the reported range where P_d = p (broadcasts over params).
+
+    With a noise model (``threshold_factor``) this is the P_d(R) = p solve of
+    :func:`lrfcal.detection.range_at_probability`. Without one (a hard threshold) a
+    range is detected while the *reported* R_max, log-normal with scatter ``sigma``
+    (``sigma_obs``) about the model, exceeds it: P(R_rep ≥ R) = Φ(ln(R_max/R)/σ) = p
+    gives R_p = R_max·exp(−σ·z_p); with ``sigma=None`` R_p = R_max.
+    """
+    if "threshold_factor" in scene.params:
+        rp = range_at_probability(scene, p, newton_steps=newton_steps).range_m
+        return reported_range_m(scene, rp)
+    u, _ = log_reported_max_range(scene, newton_steps=newton_steps)
+    if sigma is None:
+        return jnp.exp(u)
+    return jnp.exp(u - sigma * NormalDist().inv_cdf(p))
 
 
 def scene_with_values(scene: Scene, values: dict) -> Scene:

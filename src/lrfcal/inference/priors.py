@@ -25,9 +25,11 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpyro.distributions as dist
 
+from lrfcal import schema
+from lrfcal.parameters import PARAMETERS
+
 __all__ = ["Prior", "PriorError", "parse_priors", "load_priors", "default_priors", "PARAMETERS"]
 
-PARAMETERS = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs")
 FAMILIES = {
     "uniform": ("low", "high"),
     "beta": ("a", "b"),
@@ -36,12 +38,10 @@ FAMILIES = {
     "lognormal": ("loc", "scale"),
     "halfnormal": ("scale",),
 }
-SUPPORT = {
-    "C": (0.0, math.inf),
-    "rho": (0.0, 1.0),
-    "alpha_per_km": (0.0, math.inf),
-    "cos_phi": (0.0, 1.0),
-    "sigma_obs": (0.0, math.inf),
+#: (low, high) of each parameter: a physical one has the bounds of the scene field it
+#: names (lrfcal.schema); sigma_obs is not a scene field.
+SUPPORT = {n: schema.support(n) for n in ("C", "rho", "alpha_per_km", "cos_phi")} | {
+    "sigma_obs": (0.0, math.inf)
 }
 
 
@@ -262,6 +262,14 @@ def load_priors(path: str | Path) -> dict[str, Prior]:
     return parse_priors(table, str(path))
 
 
+def scene_priors(scene) -> dict[str, Prior] | None:
+    """The ``[priors]`` table embedded in a scene file, parsed; None if it has none."""
+    doc = tomllib.loads(scene.source) if scene.source else {}
+    if "priors" not in doc:
+        return None
+    return parse_priors(doc["priors"], scene.config.source_path)
+
+
 def default_priors(scene, groups: Mapping[str, object] = ()) -> dict[str, Prior]:
     """Defaults when no [priors] is given (README, "Priors"):
 
@@ -274,8 +282,10 @@ def default_priors(scene, groups: Mapping[str, object] = ()) -> dict[str, Prior]
     """
     p = scene.params
     rho0 = float(p["reflectance"])
-    alpha0 = float(p["extinction_per_m"]) * 1e3 if "extinction_per_m" in p else 0.1
-    alpha0 = max(alpha0, 1e-3)
+    alpha0 = 0.1
+    if "extinction_per_m" in p:
+        alpha0 = float(schema.to_file("atmosphere.extinction_per_km", float(p["extinction_per_m"])))
+    alpha0 = max(alpha0, 1e-3)  # a floor [1/km] for the lognormal's log, not a unit factor
     out = {
         "C": Prior("C", "uniform", (("low", 0.01), ("high", 1.0))),
         "rho": Prior(

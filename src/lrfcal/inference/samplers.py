@@ -12,30 +12,35 @@ adaptation) in a ``lax.scan``, vmapped over chains, the chain axis sharded over 
 local devices (``NamedSharding``) so that host devices or GPUs run chains side by side.
 The scan is cut into equal segments so that a progress bar can advance between them;
 every segment is the same compiled program.
+
+Modules: the log density, the MAP search and the results are here; NUTS is in
+:mod:`lrfcal.inference.samplers_nuts`, emcee in :mod:`lrfcal.inference.samplers_emcee`
+(``run_nuts`` and ``run_emcee`` are importable from here too).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
-from jax.sharding import Mesh, PartitionSpec
 
 from lrfcal.inference.model import Problem, Spec, model
 
 __all__ = [
     "SamplerResult",
     "SamplerError",
-    "run_nuts",
-    "run_emcee",
     "run_map",
+    "find_map",
+    "density",
+    "compiled_density",
     "potential",
+    "check_sizes",
+    "count_trace",
     "trace_counts",
     "NUTS_FIELDS",
 ]
@@ -55,8 +60,23 @@ NUTS_FIELDS = ("diverging", "energy", "n_steps", "acceptance_rate", "lp")
 trace_counts: dict[str, int] = {}
 
 
-def _traced(name: str) -> None:
+def count_trace(name: str) -> None:
+    """Record that program ``name`` was traced (called from inside the traced functions)."""
     trace_counts[name] = trace_counts.get(name, 0) + 1
+
+
+def __getattr__(name: str):
+    """``run_nuts`` and ``run_emcee`` live in their own modules, which import this one;
+    they are re-exported here lazily (on first access) to avoid an import cycle."""
+    if name == "run_nuts":
+        from lrfcal.inference.samplers_nuts import run_nuts
+
+        return run_nuts
+    if name == "run_emcee":
+        from lrfcal.inference.samplers_emcee import run_emcee
+
+        return run_emcee
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class SamplerError(ValueError):
@@ -118,14 +138,14 @@ def density(spec: Spec, data) -> _Density:
     m = functools.partial(model, spec)
 
     def logp(x, d):
-        _traced("log_density")
+        count_trace("log_density")
         return -potential_energy(m, (d,), {}, unravel(x))
 
     def constrain(x, d):
         return constrain_fn(m, (d,), {}, unravel(x), return_deterministic=True)
 
     def constrain_v(xs, d):
-        _traced("constrain")
+        count_trace("constrain")
         return jax.vmap(constrain, (0, None))(xs, d)
 
     out = _Density(
@@ -133,6 +153,12 @@ def density(spec: Spec, data) -> _Density:
     )
     _densities[spec] = out
     return out
+
+
+def compiled_density(spec: Spec) -> _Density:
+    """The density already built by :func:`density` for ``spec`` (for code that runs
+    inside a traced program, where the data are tracers)."""
+    return _densities[spec]
 
 
 def potential(problem: Problem):
@@ -157,8 +183,8 @@ def _map_program(spec: Spec, max_steps: int):
     solver = optx.BFGS(rtol=MAP_RTOL, atol=MAP_ATOL)
 
     def run(x0, data):
-        _traced("map")
-        logp = _densities[spec].logp
+        count_trace("map")
+        logp = compiled_density(spec).logp
         sol = optx.minimise(
             lambda x, d: -logp(x, d), solver, x0, args=data, max_steps=max_steps, throw=False
         )
@@ -171,12 +197,12 @@ def _map_program(spec: Spec, max_steps: int):
 @functools.lru_cache(maxsize=32)
 def _laplace_program(spec: Spec):
     def run(x_map, data, z):
-        _traced("laplace")
-        logp = _densities[spec].logp
+        count_trace("laplace")
+        logp = compiled_density(spec).logp
         h = jax.hessian(lambda x: -logp(x, data))(x_map)
         cov = jnp.linalg.inv(h)
         cov = 0.5 * (cov + cov.T)
-        chol = jnp.linalg.cholesky(cov + 1e-12 * jnp.eye(cov.shape[0]))
+        chol = jnp.linalg.cholesky(cov + 1e-12 * jnp.eye(cov.shape[0]))  # jitter, not a unit
         return x_map + z @ chol.T, cov
 
     return jax.jit(run)
@@ -215,259 +241,8 @@ def run_map(
     return SamplerResult(draws, {}, settings, secs, out)
 
 
-# ---------------------------------------------------------------------------------- NUTS
-def _chain_devices(chains: int) -> int:
-    """As many local devices as divide the chain count (each runs chains/n chains)."""
-    n_local = len(jax.local_devices())
-    return max(k for k in range(1, min(n_local, chains) + 1) if chains % k == 0)
-
-
-def _over_chains(fn, n_dev: int, method: str):
-    """Run ``fn(per_chain_args..., shared)`` over a leading chain axis: the chain axis is
-    split over ``n_dev`` local devices (``shard_map``), and within a device the chains
-    run one after another (``lax.map``, the default on CPU) or side by side (``vmap``,
-    the default on accelerators)."""
-    mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("chain",))
-
-    def local(per_chain, shared):
-        if method == "vmap":
-            return jax.vmap(lambda c: fn(c, shared))(per_chain)
-        return jax.lax.map(lambda c: fn(c, shared), per_chain)
-
-    return jax.shard_map(
-        local,
-        mesh=mesh,
-        in_specs=(PartitionSpec("chain"), PartitionSpec()),
-        out_specs=PartitionSpec("chain"),
-        check_vma=False,
-    )
-
-
-@functools.lru_cache(maxsize=16)
-def _nuts_program(
-    spec: Spec,
-    warmup: int,
-    seg_len: int,
-    dense_mass: bool,
-    target_accept: float,
-    max_tree: int,
-    n_dev: int,
-    method: str,
-):
-    from numpyro.infer.hmc import hmc
-    from numpyro.infer.util import potential_energy
-
-    m = functools.partial(model, spec)
-    init_kernel, sample_kernel = hmc(
-        potential_fn_gen=lambda d: lambda z: potential_energy(m, (d,), {}, z), algo="NUTS"
-    )
-
-    def init_one(per_chain, data):
-        key, x_init = per_chain
-        return init_kernel(
-            _densities[spec].unravel(x_init),
-            warmup,
-            dense_mass=dense_mass,
-            target_accept_prob=target_accept,
-            max_tree_depth=max_tree,
-            model_args=(data,),
-            rng_key=key,
-        )
-
-    def segment_one(state, data):
-        def step(s, _):
-            s = sample_kernel(s, model_args=(data,))
-            rec = (s.z, s.diverging, s.energy, s.num_steps, s.accept_prob, s.potential_energy)
-            return s, rec
-
-        return jax.lax.scan(step, state, None, length=seg_len)
-
-    def init(keys, x_init, data):
-        _traced("nuts_init")
-        return _over_chains(init_one, n_dev, method)((keys, x_init), data)
-
-    def segment(states, data):
-        _traced("nuts_segment")
-        return _over_chains(segment_one, n_dev, method)(states, data)
-
-    return jax.jit(init), jax.jit(segment)
-
-
-def _check_sizes(chains, warmup, draws):
+def check_sizes(chains, warmup, draws) -> None:
+    """Chains and draws are integers >= 1, warmup an integer >= 0, else SamplerError."""
     for name, v, lo in (("chains", chains, 1), ("draws", draws, 1), ("warmup", warmup, 0)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise SamplerError(f"{name} must be an integer >= {lo}, got {v!r}")
-
-
-def run_nuts(
-    problem: Problem,
-    *,
-    chains: int = 4,
-    warmup: int = 500,
-    draws: int = 1000,
-    seed: int = 0,
-    progress: bool = True,
-    dense_mass: bool = True,
-    target_accept: float = 0.9,
-    max_tree_depth: int = 10,
-    init_at_map: bool = True,
-    chain_method: str | None = None,
-) -> SamplerResult:
-    """numpyro NUTS, the chains split over the local devices; within a device they run
-    in sequence (``chain_method="map"``, the CPU default: measured 2x faster per step and
-    2.5x faster to compile than ``vmap`` on reference problem (a), because a vmapped
-    tree build runs every branch of every chain) or side by side (``"vmap"``, the
-    default on GPU/TPU).
-
-    The chains start at the MAP point (all the same point, as numpyro's
-    ``init_to_value``) when ``init_at_map`` and the search converged; otherwise at the
-    fixed uniform start (and ``extra["map"]`` says so).
-    """
-    _check_sizes(chains, warmup, draws)
-    if not 0.0 < target_accept < 1.0:
-        raise SamplerError(f"target_accept must be in (0, 1), got {target_accept!r}")
-    spec, data = problem.spec, problem.data
-    d = density(spec, data)
-    t0 = time.perf_counter()
-    x_init, map_info = d.x0, None
-    if init_at_map:
-        map_info = find_map(spec, data)
-        if map_info["converged"]:
-            x_init = jnp.asarray(map_info["x_map"])
-    total = warmup + draws
-    seg_len = -(-total // SEGMENTS)
-    n_seg = -(-total // seg_len)
-    if chain_method is None:
-        chain_method = "map" if jax.default_backend() == "cpu" else "vmap"
-    if chain_method not in ("map", "vmap"):
-        raise SamplerError(f"chain_method must be 'map' or 'vmap', got {chain_method!r}")
-    n_dev = _chain_devices(chains)
-    init, segment = _nuts_program(
-        spec,
-        warmup,
-        seg_len,
-        bool(dense_mass),
-        float(target_accept),
-        int(max_tree_depth),
-        n_dev,
-        chain_method,
-    )
-    keys = jax.random.split(jax.random.PRNGKey(seed), chains)
-    x_inits = jnp.broadcast_to(x_init, (chains,) + x_init.shape)
-    states = init(keys, x_inits, data)
-    bar = _progress_bar(progress, chains * total)
-    recs = []
-    try:
-        for _ in range(n_seg):
-            states, rec = segment(states, data)
-            recs.append(rec)
-            if bar is not None:
-                jax.block_until_ready(rec[1])
-                bar.set_description("NUTS (chains x steps)", refresh=False)
-                bar.update(min(chains * seg_len, bar.total - bar.n))
-    finally:
-        if bar is not None:
-            bar.close()
-    rec = jax.tree.map(lambda *a: np.concatenate(a, axis=1)[:, warmup:total], *recs)
-    z, diverging, energy, n_steps, accept, pot = rec
-    flat_z = jax.tree.map(lambda a: a.reshape((chains * draws,) + a.shape[2:]), z)
-    xs = jax.vmap(lambda zz: ravel_pytree(zz)[0])(flat_z)
-    cons = d.constrain_v(xs, data)
-    samples = {k: np.asarray(v).reshape((chains, draws) + v.shape[1:]) for k, v in cons.items()}
-    secs = time.perf_counter() - t0
-    stats = {
-        "diverging": np.asarray(diverging),
-        "energy": np.asarray(energy),
-        "n_steps": np.asarray(n_steps),
-        "acceptance_rate": np.asarray(accept),
-        "lp": -np.asarray(pot),
-    }
-    settings = {
-        "sampler": "nuts",
-        "chains": chains,
-        "warmup": warmup,
-        "draws": draws,
-        "dense_mass": bool(dense_mass),
-        "target_accept": float(target_accept),
-        "max_tree_depth": int(max_tree_depth),
-        "chain_devices": n_dev,
-        "chain_method": chain_method,
-        "init_at_map": bool(init_at_map),
-    }
-    extra = {"map": map_info}
-    return SamplerResult(samples, stats, settings, secs, extra)
-
-
-def _progress_bar(progress: bool, total: int):
-    if not progress:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="NUTS (compiling)", file=sys.stderr, leave=False)
-
-
-# --------------------------------------------------------------------------------- emcee
-def run_emcee(
-    problem: Problem,
-    *,
-    walkers: int | None = None,
-    warmup: int = 1000,
-    draws: int = 2000,
-    seed: int = 0,
-    progress: bool = True,
-) -> SamplerResult:
-    """emcee's affine-invariant ensemble on the same log density (vectorised, jitted).
-
-    Burn-in (``warmup`` steps) is dropped; the ESS reported is N·walkers/τ from emcee's
-    integrated autocorrelation time, the honest one for correlated walkers.
-    """
-    import emcee
-
-    _check_sizes(1, warmup, draws)
-    spec, data = problem.spec, problem.data
-    d = density(spec, data)
-    m = find_map(spec, data)
-    start = m["x_map"] if m["converged"] else np.asarray(d.x0)
-    ndim = start.shape[0]
-    if walkers is None:
-        walkers = max(4 * ndim, 16)
-    if isinstance(walkers, bool) or not isinstance(walkers, int) or walkers < 2 * ndim:
-        raise SamplerError(f"walkers must be an integer >= 2·dim = {2 * ndim}, got {walkers!r}")
-    rng = np.random.default_rng(seed)
-    p0 = start + 1e-3 * rng.standard_normal((walkers, ndim))
-
-    def lp(x):
-        v = np.asarray(d.logp_v(jnp.asarray(x), data))
-        return np.where(np.isfinite(v), v, -np.inf)
-
-    t0 = time.perf_counter()
-    sampler = emcee.EnsembleSampler(
-        walkers,
-        ndim,
-        lp,
-        vectorize=True,
-        moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
-    )
-    sampler._random = np.random.mtrand.RandomState(seed)
-    sampler.run_mcmc(p0, warmup + draws, progress=progress)
-    secs = time.perf_counter() - t0
-    chain = sampler.get_chain(discard=warmup)  # (draws, walkers, ndim)
-    tau = sampler.get_autocorr_time(discard=warmup, quiet=True, tol=0)
-    flat = chain.transpose(1, 0, 2).reshape(-1, ndim)
-    cons = d.constrain_v(jnp.asarray(flat), data)
-    out = {k: np.asarray(v).reshape((walkers, draws) + v.shape[1:]) for k, v in cons.items()}
-    lp_chain = sampler.get_log_prob(discard=warmup).T
-    ess = draws * walkers / np.maximum(tau, 1.0)
-    settings = {
-        "sampler": "emcee",
-        "walkers": walkers,
-        "warmup": warmup,
-        "draws": draws,
-        "moves": "DE 0.8 + DESnooker 0.2",
-    }
-    stats = {
-        "lp": lp_chain,
-        "acceptance_rate": np.repeat(sampler.acceptance_fraction[:, None], draws, 1),
-    }
-    extra = {"autocorr_time": tau, "ess_autocorr": ess, "map": m}
-    return SamplerResult(out, stats, settings, secs, extra)

@@ -17,7 +17,7 @@ import pytest
 from conftest import MODELS
 from hypothesis import given
 from hypothesis import strategies as st
-from test_link import DPS, jit, kind_spec, mp_log_gain, mp_precision
+from reference import DPS, jit, kind_spec, mp_log_gain, mp_precision
 
 import lrfcal
 from lrfcal.effects.overlap import (

@@ -17,19 +17,19 @@ from conftest import DATA, MODELS
 
 import lrfcal
 from lrfcal.data import load_observations
-from lrfcal.detection import detection_probability
-from lrfcal.inference import observation, samplers
+from lrfcal.inference import samplers
 from lrfcal.inference.calibrate import OptionError, calibrate
 from lrfcal.inference.model import (
     CalibrationError,
     build_problem,
     predict_rows,
-    row_log_likelihood,
 )
 from lrfcal.inference.priors import parse_priors
 from lrfcal.rmax import max_range
-from lrfcal.scene import parse_scene, with_params
-from lrfcal.simulate import simulate, write_csv_atomic
+from lrfcal.scene import with_params
+
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
 
 SCENE = MODELS / "kruapech2010.toml"
 PRIORS = MODELS / "kruapech2010_priors.toml"
@@ -109,70 +109,6 @@ def test_new_data_of_the_same_structure_does_not_recompile(ref, tmp_path, compil
         f2 = lrfcal.forecast(second, scene, ranges_m=ranges, visibility_km=[5.0, 10.0])
     assert c.n == 0, f"{c.n} XLA compilations in a second forecast"
     assert not np.allclose(f1["p_detect"].values, f2["p_detect"].values)
-
-
-# ------------------------------------------------------------------ (2) observation model
-REFRACTED = """
-name = "refracted"
-radiometry = "hemispherical"
-[transmitter]
-peak_power_W = 0.33e6
-beam = "gaussian"
-divergence_half_angle_mrad = 0.6
-efficiency = 0.85
-wavelength_nm = 1535
-[receiver]
-aperture_diameter_mm = 45
-efficiency = 0.45
-min_detectable_power_W = 30e-9
-threshold_factor = 8
-[target]
-shape = "circle"
-radius_m = 1.15
-reflectance = 0.21
-cos_incidence = 0.5
-tilt_shrinks_target = false
-[atmosphere]
-extinction_per_km = 0.1
-refractive_index = 1.01
-assumed_refractive_index = 1.0
-[calibration]
-operational_coefficient = 0.3
-"""
-
-
-def test_every_consumer_applies_the_same_refraction(tmp_path):
-    """With n/n_assumed = 1.01 (exaggerated so that a missed factor shows): the
-    likelihood's prediction, the predictive, ``simulate`` and the trial-row P_d all use
-    R_reported = R_true·n/n_assumed (V(26)) and P_d at the true range R_rep·n_a/n."""
-    scene = parse_scene(__import__("tomllib").loads(REFRACTED), "refracted.toml", REFRACTED)
-    factor = 1.01
-    r_true = float(max_range(scene).range_m)
-    # simulate, with no scatter: the reported range (CSV has 0.01 m resolution)
-    rows, _ = simulate(scene, 3, seed=0, sigma_obs=0.0, trials=[r_true * factor], shots=10)
-    write_csv_atomic(rows, tmp_path / "d.csv")
-    obs = load_observations(tmp_path / "d.csv")
-    pt = obs.rows(0)
-    np.testing.assert_allclose(obs.max_range_m[pt], r_true * factor, atol=0.006)
-    priors = parse_priors({"C": {"dist": "uniform", "low": 0.01, "high": 1.0}})
-    problem = build_problem(scene, obs, priors)
-    draws = {"C": jnp.asarray(0.3), "sigma_obs": jnp.asarray(0.05)}
-    pred = predict_rows(problem.spec, problem.data, draws)
-    np.testing.assert_allclose(np.exp(pred["point"]), r_true * factor, rtol=1e-12)
-    rep = obs.range_m[obs.rows(2)]
-    expect = detection_probability(scene, jnp.asarray(rep / factor))
-    np.testing.assert_allclose(pred["trial"], expect, rtol=1e-12)
-    # P_d = Φ(N_f(S/S_th - 1)) is exactly 1/2 at the true R_max (PHYSICS.md §3), which the
-    # LRF reports as R_max·n/n_a (the CSV rounds the range to 0.1 m: |ΔP_d| < 1e-3)
-    assert float(pred["trial"][0]) == pytest.approx(0.5, abs=1e-3)
-    # evaluated at the reported range instead, P_d would be far from 1/2
-    assert float(detection_probability(scene, jnp.asarray(rep[0]))) < 0.4
-    # the likelihood's point term peaks at the truth: log R_obs - u = 0 there
-    ll = row_log_likelihood(problem.spec, problem.data, draws, pred)
-    sigma = 0.05
-    np.testing.assert_allclose(ll["point"], -np.log(sigma * np.sqrt(2 * np.pi)), atol=1e-3)
-    assert observation.reported_range_m(scene, 100.0) == pytest.approx(101.0)
-    assert observation.true_range_m(scene, 101.0) == pytest.approx(100.0)
 
 
 # ------------------------------------------------------------------ (3) nothing dropped

@@ -15,6 +15,9 @@ from lrfcal.data import load_observations
 from lrfcal.inference.model import CalibrationError, build_problem
 from lrfcal.inference.priors import PriorError, default_priors, load_priors, parse_priors
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 
 def _parse(text: str):
     return parse_priors(tomllib.loads(text)["priors"], "test.toml")

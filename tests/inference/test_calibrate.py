@@ -27,6 +27,9 @@ from lrfcal.inference.priors import load_priors
 from lrfcal.inference.samplers import run_map
 from lrfcal.simulate import simulate, write_csv_atomic
 
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
 REF_A = DATA / "ref_a_kruapech_visibility.csv"
 SCENE = MODELS / "kruapech2010.toml"
 PRIORS = MODELS / "kruapech2010_priors.toml"

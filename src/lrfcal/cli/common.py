@@ -1,0 +1,169 @@
+"""What every command shares: the user-error type, JAX set-up (float64, host devices, the
+persistent compile cache), argument types and the posterior/scene checks."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+EXIT_USER = 2
+
+
+class UserError(Exception):
+    """A user's mistake: main() prints it as one line and exits 2."""
+
+
+def setup_jax(devices: int = 1) -> None:
+    # Before the JAX backend starts: host devices for parallel chains, and float64.
+    if devices > 1:
+        import numpyro
+
+        numpyro.set_host_device_count(devices)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    persistent_compile_cache(jax)
+
+
+#: Programs that take longer than this to compile are kept in the persistent cache.
+COMPILE_CACHE_MIN_SECONDS = 1.0
+
+
+def persistent_compile_cache(jax) -> None:
+    """Keep compiled XLA programs between runs of the CLI (the NUTS program of a
+    calibration takes most of a cold run to compile): in ``$LRFCAL_COMPILE_CACHE``, else
+    ``$XDG_CACHE_HOME/lrfcal/xla`` (``~/.cache/lrfcal/xla``). ``LRFCAL_COMPILE_CACHE=0``
+    turns it off; a cache directory the user set for JAX is left alone."""
+    setting = os.environ.get("LRFCAL_COMPILE_CACHE", "")
+    if setting == "0" or jax.config.jax_compilation_cache_dir:
+        return
+    if setting:
+        folder = Path(setting)
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache")
+        folder = Path(base) / "lrfcal" / "xla"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return  # an unwritable cache only costs time: compile as usual
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_SECONDS)
+
+
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def positive(name):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (v >= 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+        return v
+
+    return conv
+
+
+def int_at_least(lo: int):
+    """argparse type: an integer >= lo (a usage error, one line, before any work)."""
+
+    def conv(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
+        return v
+
+    return conv
+
+
+def scene_with_atmosphere(args):
+    import lrfcal
+
+    scene = lrfcal.load_scene(args.scene)
+    if getattr(args, "extinction_per_km", None) is not None:
+        scene = lrfcal.with_params(scene, alpha_per_km=args.extinction_per_km)
+    if getattr(args, "visibility_km", None) is not None:
+        if args.visibility_km <= 0:
+            raise UserError(f"--visibility-km: must be positive, got {args.visibility_km}")
+        scene = lrfcal.with_params(scene, visibility_km=args.visibility_km)
+    return scene
+
+
+def check_scene(posterior, scene, posterior_path, *, strict: bool) -> None:
+    """The posterior's scene against ``scene``: one 'warning:' line on stderr when they
+    differ, a UserError under ``strict`` (lrfcal.provenance)."""
+    import warnings
+
+    from lrfcal.provenance import SceneMismatchError, SceneMismatchWarning, check_posterior_scene
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", SceneMismatchWarning)
+            check_posterior_scene(posterior, scene, strict=strict)
+    except SceneMismatchError as e:
+        raise UserError(f"{posterior_path}: {e} (--strict)") from None
+    for w in caught:
+        if issubclass(w.category, SceneMismatchWarning):
+            print(f"warning: {posterior_path}: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+def forecast_provenance(posterior, scene, posterior_path) -> dict:
+    """Attributes that say which posterior and scene a forecast used."""
+    from lrfcal.provenance import scene_sha256, text_sha256
+
+    a = posterior.attrs
+    if scene is None:
+        name, path = a.get("scene_name", ""), a.get("scene_path", "")
+        sha = a.get("scene_sha256") or text_sha256(a.get("scene_toml", ""))
+    else:
+        name, path, sha = scene.config.name, scene.config.source_path, scene_sha256(scene)
+    return {
+        "scene_name": str(name),
+        "scene_path": str(path),
+        "scene_sha256": str(sha),
+        "posterior_path": str(Path(posterior_path).resolve()),
+        "posterior_scene_name": str(a.get("scene_name", "")),
+        "posterior_scene_sha256": str(
+            a.get("scene_sha256") or text_sha256(a.get("scene_toml", ""))
+        ),
+    }
+
+
+def float_list(flag: str, values, positive: bool = False) -> list[float]:
+    out = []
+    for text in values:
+        try:
+            v = float(text)
+        except ValueError:
+            raise UserError(f"{flag}: not a number: {text!r}") from None
+        if not math.isfinite(v):
+            raise UserError(f"{flag}: must be finite, got {text}")
+        if positive and not v > 0:
+            raise UserError(f"{flag}: must be positive, got {text}")
+        if not v >= 0:
+            raise UserError(f"{flag}: must be >= 0, got {text}")
+        if v in out:
+            raise UserError(f"{flag}: value {text} given twice")
+        out.append(v)
+    return out
+
+
+def one_line(msg: str, limit: int = 400) -> str:
+    """A message as one line (a library's multi-line text, e.g. an HDF5 error stack, is
+    cut to its first line)."""
+    lines = [ln.strip() for ln in msg.strip().splitlines() if ln.strip()]
+    text = lines[0] if lines else msg.strip()
+    if len(lines) > 1:
+        text += " (...)"
+    return text if len(text) <= limit else text[: limit - 5] + " ...)"

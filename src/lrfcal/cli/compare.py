@@ -1,0 +1,60 @@
+"""``lrfcal compare``: PSIS-LOO ranking of calibrations of the same data under different
+models (lrfcal.decisions.compare)."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+from lrfcal.cli.common import UserError, setup_jax
+from lrfcal.cli.paths import FIGURE
+
+# the inputs are a list (positional ``posteriors``, nargs="+"): lrfcal.cli.paths checks
+# every one of them against the outputs
+PATHS = (("posteriors",), (("out", (".csv",)), ("plot", FIGURE)), None, ())
+
+
+def run(args) -> int:
+    setup_jax()
+    from lrfcal._io import atomic_text
+    from lrfcal.decisions.compare import (
+        DataPathWarning,
+        ParetoKWarning,
+        compare,
+        plot_compare,
+    )
+
+    names = None
+    if args.names is not None:
+        names = [n.strip() for n in args.names.split(",")]
+        if any(not n for n in names):
+            raise UserError(f"--names: empty name in {args.names!r}")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ParetoKWarning)
+        warnings.simplefilter("always", DataPathWarning)
+        table = compare(args.posteriors, names=names)
+    for w in caught:
+        if issubclass(w.category, (ParetoKWarning, DataPathWarning)):
+            print(f"warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    print(table.to_string(float_format=lambda x: f"{x:.3g}"))
+    if args.out:
+        header = "# lrfcal compare: " + " ".join(str(p) for p in args.posteriors) + "\n"
+        atomic_text(args.out, header + table.to_csv())
+        print(f"\nwrote {args.out}")
+    if args.plot:
+        from lrfcal.plots import save_figure
+
+        save_figure(plot_compare(table), args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("compare", help="rank calibrations of the same data by PSIS-LOO (arviz)")
+    p.add_argument("posteriors", nargs="+", help="posterior .nc files from lrfcal calibrate")
+    p.add_argument("--names", help="model names, comma separated (default: file stems)")
+    p.add_argument("--out", help="comparison table, F.csv")
+    p.add_argument("--plot", help="elpd figure, e.g. F.png")
+    p.set_defaults(func=run)

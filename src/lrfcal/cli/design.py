@@ -1,0 +1,214 @@
+"""``lrfcal design``: the least design value that meets a requirement over the posterior
+(lrfcal.decisions.design; requirement syntax in lrfcal.decisions.requirement)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from lrfcal.cli.common import UserError, check_scene, forecast_provenance, int_at_least, setup_jax
+from lrfcal.cli.paths import FIGURE
+from lrfcal.schema import RANGE_UNITS
+
+PATHS = (("posterior", "scene"), (("out", (".csv", ".nc")), ("plot", FIGURE)), None, ())
+
+
+def parse_vary(item: str) -> tuple[str, tuple[float, float]]:
+    """``FIELD=LO:HI`` -> (FIELD, (LO, HI)); a UserError naming the flag and the item."""
+    from lrfcal.scene import SceneError, resolve_field
+
+    field, sep, rng = item.partition("=")
+    field = field.strip()
+    parts = rng.split(":")
+    if not sep or not field or len(parts) != 2:
+        raise UserError(f"--vary {item!r}: expected FIELD=LO:HI, e.g. peak_power_W=1e5:1e7")
+    try:
+        lo, hi = (float(x) for x in parts)
+    except ValueError:
+        raise UserError(f"--vary {item!r}: LO and HI must be numbers") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise UserError(f"--vary {item!r}: LO and HI must be finite")
+    if not lo < hi:
+        raise UserError(f"--vary {item!r}: LO {parts[0]} must be below HI {parts[1]}")
+    try:
+        resolve_field(field)
+    except SceneError as e:
+        raise UserError(f"--vary {item!r}: {e}") from None
+    return field, (lo, hi)
+
+
+def format_design(ds) -> str:
+    """The answer in words (one variable) or the trade-off table (two variables)."""
+    import numpy as np
+
+    f, unit = ds.attrs["solved_field"], ds.attrs["bound_unit"]
+    scale, uname = (1.0 / RANGE_UNITS["km"], " km") if unit == "m" else (1.0, "")
+    lines = [f"requirement: {ds.attrs['requirement_text']} ({ds.attrs['draws']} draws)"]
+    if "curve" in ds.dims:
+        c = ds.attrs["curve_field"]
+        lines.append(f"trade-off: the {f} that meets it, for each {c}")
+        lines.append(f"{c:>26} {f:>26}  {'credible':>10}  status")
+        for i in range(ds.sizes["curve"]):
+            r = ds.isel(curve=i)
+            lines.append(
+                f"{float(r.curve_value):26.6g} {float(r.design_value):26.6g}  "
+                f"{float(r.credible_value) * scale:10.4g}  {r.status.values} ({r.sense.values})"
+            )
+        return "\n".join(lines)
+    st, sense = str(ds.status.values), str(ds.sense.values)
+    lo, hi = json.loads(ds.attrs["vary"])[f]
+    x, q = float(ds.design_value), float(ds.credible_value)
+    if st == "not_monotone":
+        xs = ", ".join(f"{v:.6g}" for v in ds.crossings.values if np.isfinite(v))
+        lines.append(
+            f"{f}: the credible value is not monotone over [{lo:g}, {hi:g}]; it crosses the "
+            f"bound at {xs or 'no grid point'}: no single answer"
+        )
+        return "\n".join(lines)
+    what = {"minimal": "smallest", "maximal": "largest"}[sense]
+    better = "larger" if sense == "minimal" else "smaller"
+    head = {
+        "root": f"met: {what} {f} that meets it = {x:.6g}",
+        "met_everywhere": f"met everywhere in [{lo:g}, {hi:g}]: {what} {f} = the bound {x:.6g}",
+        "not_met": f"NOT met anywhere in [{lo:g}, {hi:g}]: the best {f} = {x:.6g}",
+    }[st]
+    lines.append(f"{head} ({sense}: {better} {f} is better)")
+    mq = " / ".join(f"{m:+.4g}" for m in ds.margin_quantiles.values * scale)
+    lines.append(
+        f"credible value at it {q * scale:.5g}{uname}; margin over the draws (5/50/95 %) "
+        f"{mq}{uname}; draws meeting the bound {float(ds.fraction_meeting):.1%}"
+    )
+    if st == "root":
+        per = "km" if unit == "m" else "unit of P_d"
+        lines.append(f"d {f} / d required = {float(ds.d_design_d_required) / scale:.4g} per {per}")
+    return "\n".join(lines)
+
+
+def design_table(ds):
+    """One row per answer (one variable: one row; two: one per curve point)."""
+    import pandas as pd
+
+    d = ds if "curve" in ds.dims else ds.expand_dims("curve")
+    q = {f"margin_q{int(round(100 * v)):02d}": d.margin_quantiles.sel(quantile=v).values
+         for v in d["quantile"].values}  # fmt: skip
+    cols = {}
+    if ds.attrs["curve_field"]:
+        cols[ds.attrs["curve_field"]] = d.curve_value.values
+    cols[ds.attrs["solved_field"]] = d.design_value.values
+    for k in ("met", "status", "sense", "credible_value"):
+        cols[k] = d[k].values
+    cols |= q | {k: d[k].values for k in ("fraction_meeting", "d_design_d_required")}
+    return pd.DataFrame(cols)
+
+
+def _write(ds, out: Path) -> None:
+    from lrfcal._io import atomic_text, atomic_write
+
+    if out.suffix.lower() == ".nc":
+        atomic_write(out, lambda tmp: ds.to_netcdf(tmp))
+        return
+    a = ds.attrs
+    head = (
+        f"# lrfcal design: requirement {a['requirement']!r}; vary {a['vary']}; conditions "
+        f"{a['conditions']}; scene {a['scene_name']} sha256 {a['scene_sha256']}; posterior "
+        f"{a['posterior_path']}; credible_value and margins in {a['bound_unit']}\n"
+    )
+    atomic_text(out, head + design_table(ds).to_csv(index=False))
+
+
+def run(args) -> int:
+    setup_jax()
+    import lrfcal
+    from lrfcal.decisions.design import design, plot_design
+    from lrfcal.decisions.requirement import RequirementError, parse_requirement
+    from lrfcal.forecast import ForecastError, check_group
+
+    try:
+        req = parse_requirement(args.require)
+    except RequirementError as e:
+        raise UserError(f"--require: {e}") from None
+    vary = {}
+    for item in args.vary:
+        field, bounds = parse_vary(item)
+        if field in vary:
+            raise UserError(f"--vary {item!r}: {field} given twice")
+        vary[field] = bounds
+    if len(vary) > 2:
+        raise UserError(f"--vary: at most two design variables, got {len(vary)}")
+    cond = {}
+    if args.visibility_km is not None:
+        cond["visibility_km"] = args.visibility_km
+    if args.extinction_per_km is not None:
+        cond["extinction_per_km"] = args.extinction_per_km
+    group = {}
+    for item in args.group or []:
+        col, sep, lab = item.partition("=")
+        if not sep or not col.strip() or not lab.strip():
+            raise UserError(f"--group: expected COL=LABEL, got {item!r}")
+        group[col.strip()] = lab.strip()
+    try:
+        posterior = lrfcal.read_posterior(args.posterior)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    try:
+        check_group(posterior, group, where="--group")
+    except ForecastError as e:
+        raise UserError(str(e)) from None
+    scene = lrfcal.load_scene(args.scene) if args.scene else None
+    if scene is not None:
+        check_scene(posterior, scene, args.posterior, strict=args.strict)
+    ds = design(
+        posterior,
+        scene,
+        req,
+        vary,
+        group=group,
+        max_draws=args.max_draws,
+        n_curve=args.n_curve,
+        newton_steps=args.newton_steps,
+        **({"n_grid": args.n_grid} if args.n_grid is not None else {}),
+        **cond,
+    )
+    ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    print(format_design(ds))
+    if args.out:
+        _write(ds, Path(args.out))
+        print(f"\nwrote {args.out}")
+    if args.plot:
+        from lrfcal.plots import save_figure
+
+        save_figure(plot_design(ds), args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("design", help="the least design value that meets a requirement")
+    p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")
+    p.add_argument("--scene", help="design this scene (default: the calibrated one)")
+    p.add_argument(
+        "--require",
+        required=True,
+        metavar="REQ",
+        help='e.g. "R_pd>=5km@0.9,cred=0.95", "R_max>=3km", "Pd(5km)>=0.9" (cred default 0.95)',
+    )
+    p.add_argument(
+        "--vary",
+        action="append",
+        required=True,
+        metavar="FIELD=LO:HI",
+        help="a scene field and its bounds in file units (twice: the trade-off curve)",
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--extinction-per-km", type=float, metavar="X")
+    g.add_argument("--visibility-km", type=float, metavar="V")
+    p.add_argument("--group", nargs="+", metavar="COL=LABEL", help="label or new per column")
+    p.add_argument("--max-draws", type=int_at_least(1), default=4000)
+    p.add_argument("--n-grid", type=int_at_least(2), help="grid over the bounds (default 17)")
+    p.add_argument("--n-curve", type=int_at_least(2), default=21, help="trade-off points")
+    p.add_argument("--newton-steps", type=int, help="R_max / R_p solver steps")
+    p.add_argument("--out", help="F.csv (one row per answer) or F.nc (the whole Dataset)")
+    p.add_argument("--plot", help="figure, e.g. F.png")
+    p.add_argument("--strict", action="store_true", help="a different --scene is an error")
+    p.set_defaults(func=run)

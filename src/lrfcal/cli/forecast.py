@@ -1,0 +1,271 @@
+"""``lrfcal forecast``: R_max and P_d(R) forecasts from a posterior."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from lrfcal.cli.common import (
+    UserError,
+    check_scene,
+    flag,
+    float_list,
+    forecast_provenance,
+    setup_jax,
+)
+from lrfcal.schema import RANGE_UNITS
+
+PATHS = (
+    ("posterior", "scene", "climatology"),
+    (("out", (".csv", ".nc")), ("plot", None)),
+    None,
+    (),
+)
+
+
+def _ranges_km(text: str):
+    import numpy as np
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise UserError(f"--ranges-km: expected A:B:STEP in km, got {text!r}")
+    try:
+        a, b, step = (float(x) for x in parts)
+    except ValueError:
+        raise UserError(f"--ranges-km: not a number in {text!r} (want A:B:STEP in km)") from None
+    if not all(math.isfinite(x) for x in (a, b, step)):
+        raise UserError(f"--ranges-km: must be finite, got {text!r}")
+    if not a > 0:
+        raise UserError(f"--ranges-km: start must be positive, got {parts[0]}")
+    if not a < b:
+        raise UserError(f"--ranges-km: start {parts[0]} must be below end {parts[1]}")
+    if not step > 0:
+        raise UserError(f"--ranges-km: step must be positive, got {parts[2]}")
+    n = int(math.floor((b - a) / step + 1e-9)) + 1  # rounding tolerance, not a unit factor
+    if n > 10000:
+        raise UserError(f"--ranges-km: {n} ranges is too many (at most 10000); use a larger step")
+    return (a + step * np.arange(n)) * RANGE_UNITS["km"]
+
+
+def _forecast_knobs(args, posterior, scene) -> dict:
+    """The cost knobs of ``lrfcal forecast``, checked against the scene before any work
+    (a knob for an effect the scene lacks is one line naming the flag)."""
+    from lrfcal.forecast import ForecastError, forecast_knobs, scene_from_posterior
+
+    knobs = {
+        "newton_steps": args.newton_steps,
+        "dtype": args.dtype,
+        "ellipse_nodes": args.ellipse_nodes,
+        "fading_nodes": args.fading_nodes,
+    }
+    if args.max_draws is not None and args.max_draws < 1:
+        raise UserError(f"--max-draws: must be >= 1, got {args.max_draws}")
+    try:
+        forecast_knobs(scene or scene_from_posterior(posterior), posterior, **knobs)
+    except ForecastError as e:
+        name, _, rest = str(e).partition(": ")
+        raise UserError(f"{flag(name)}: {rest}" if name in knobs else str(e)) from None
+    return knobs
+
+
+def _check_options(args):
+    """Check the output paths and the numeric options; the ``--out`` path or None."""
+    out = Path(args.out) if args.out else None
+    if out is not None and out.suffix.lower() not in (".csv", ".nc"):
+        raise UserError(f"--out: unknown suffix {out.suffix or '(none)'!r} (use .csv or .nc)")
+    if args.plot:
+        from matplotlib.figure import Figure
+
+        kinds = Figure().canvas.get_supported_filetypes()
+        suffix = Path(args.plot).suffix.lower().lstrip(".")
+        if suffix not in kinds:
+            raise UserError(
+                f"--plot: unknown suffix {Path(args.plot).suffix or '(none)'!r} "
+                f"(use one of {', '.join('.' + k for k in sorted(kinds))})"
+            )
+    if not args.climatology and (args.availability or args.climatology_nodes is not None):
+        raise UserError("--availability and --climatology-nodes need --climatology")
+    if args.pd is not None and not 0.0 < args.pd < 1.0:
+        raise UserError(f"--pd: must be in (0, 1), got {args.pd:g}")
+    if not 0.0 < args.credibility < 1.0:
+        raise UserError(f"--credibility: must be in (0, 1), got {args.credibility:g}")
+    req = args.required_km
+    if req is not None and not (req > 0 and math.isfinite(req)):
+        raise UserError(f"--required-km: must be positive, got {args.required_km:g}")
+    return out
+
+
+def _overrides(args) -> dict:
+    """Scene overrides from ``--extinction-per-km`` / ``--visibility-km`` (one or a sweep)."""
+    overrides = {}
+    if args.extinction_per_km is not None:
+        v = float_list("--extinction-per-km", args.extinction_per_km)
+        overrides["extinction_per_km"] = v[0] if len(v) == 1 else v
+    if args.visibility_km is not None:
+        v = float_list("--visibility-km", args.visibility_km, positive=True)
+        overrides["visibility_km"] = v[0] if len(v) == 1 else v
+    return overrides
+
+
+def _group(args) -> dict[str, str]:
+    """``--group COL=LABEL ...`` as {column: label}."""
+    group = {}
+    for item in args.group or []:
+        col, sep, lab = item.partition("=")
+        if not sep or not col.strip() or not lab.strip():
+            raise UserError(f"--group: expected COL=LABEL, got {item!r}")
+        group[col.strip()] = lab.strip()
+    return group
+
+
+def run(args) -> int:
+    setup_jax()
+    import lrfcal
+    from lrfcal.forecast import (
+        ForecastError,
+        check_group,
+        format_forecast,
+        suggest_ranges,
+        write_forecast,
+    )
+    from lrfcal.forecast import forecast as run_forecast
+
+    out = _check_options(args)
+    overrides = _overrides(args)
+    group = _group(args)
+    ranges = _ranges_km(args.ranges_km) if args.ranges_km is not None else None
+    try:
+        posterior = lrfcal.read_posterior(args.posterior)
+    except ValueError as e:  # not a posterior file (FileNotFoundError passes through)
+        raise UserError(str(e)) from None
+    try:
+        check_group(posterior, group, where="--group")
+    except ForecastError as e:
+        raise UserError(str(e)) from None
+    scene = lrfcal.load_scene(args.scene) if args.scene else None
+    if scene is not None:
+        check_scene(posterior, scene, args.posterior, strict=args.strict)
+    knobs = _forecast_knobs(args, posterior, scene)
+    if args.climatology:
+        return _run_availability(args, posterior, scene, ranges, group, knobs, overrides)
+    if ranges is None:
+        ranges = suggest_ranges(posterior, scene, group, **overrides)
+    ds = run_forecast(
+        posterior,
+        scene,
+        ranges,
+        p=0.9 if args.pd is None else args.pd,
+        credibility=args.credibility,
+        required_range_m=None if args.required_km is None else args.required_km * RANGE_UNITS["km"],
+        group=group,
+        max_draws=args.max_draws,
+        **knobs,
+        **overrides,
+    )
+    ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    print(format_forecast(ds))
+    if out is not None:
+        write_forecast(ds, out)
+        print(f"\nwrote {out}")
+    if args.plot:
+        from lrfcal.plots import plot_forecast_summary, save_figure
+
+        save_figure(plot_forecast_summary(ds), args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _run_availability(args, posterior, scene, ranges, group, knobs, overrides) -> int:
+    """``--climatology``: availability over the climatology's conditions."""
+    from lrfcal.decisions.availability import (
+        availability,
+        format_availability,
+        plot_availability,
+        write_availability,
+    )
+
+    levels = args.availability or [0.9]
+    for a in levels:
+        if not 0.0 < a < 1.0:
+            raise UserError(f"--availability: must be in (0, 1), got {a:g}")
+    ds = availability(
+        posterior,
+        args.climatology,
+        scene,
+        ranges,
+        levels=levels,
+        p=args.pd,
+        credibility=args.credibility,
+        group=group,
+        max_draws=args.max_draws,
+        nodes=args.climatology_nodes,
+        progress=not args.no_progress,
+        **knobs,
+        **overrides,
+    )
+    ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    print(format_availability(ds))
+    if args.out:
+        write_availability(ds, args.out)
+        print(f"\nwrote {args.out}")
+    if args.plot:
+        from lrfcal.plots import save_figure
+
+        save_figure(plot_availability(ds), args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("forecast", help="R_max and P_d forecasts from a posterior")
+    p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")
+    p.add_argument("--scene", help="forecast this scene (default: the calibrated one)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--extinction-per-km", nargs="+", metavar="X", help="one or a sweep")
+    g.add_argument("--visibility-km", nargs="+", metavar="V", help="one or a sweep")
+    p.add_argument("--ranges-km", metavar="A:B:STEP", help="ranges for P_d (km)")
+    p.add_argument(
+        "--pd",
+        type=float,
+        help="R where P_d = p (default 0.9; with --climatology: use R_p, not R_max)",
+    )
+    p.add_argument("--credibility", type=float, default=0.95)
+    p.add_argument("--required-km", type=float, help="also P(R_max > R)")
+    p.add_argument("--group", nargs="+", metavar="COL=LABEL", help="label or new per column")
+    p.add_argument("--out", help="F.csv (tidy table) or F.nc (the whole Dataset)")
+    p.add_argument("--plot", help="summary figure, e.g. F.png")
+    p.add_argument(
+        "--max-draws", type=int, default=4000, help="posterior draws used (default 4000)"
+    )
+    p.add_argument("--dtype", choices=("float32", "float64"), help="default float64")
+    p.add_argument(
+        "--newton-steps", type=int, help="R_max / R_p solver steps (default: the posterior's)"
+    )
+    p.add_argument("--ellipse-nodes", type=int, help="override [target] ellipse_nodes")
+    p.add_argument("--fading-nodes", type=int, help="override [receiver.fading] nodes")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a --scene that is not the calibrated scene is an error, not a warning",
+    )
+    p.add_argument(
+        "--climatology",
+        metavar="FILE|SPEC",
+        help="site availability over conditions: a CSV (scene-field columns, optional "
+        "weight) or a distribution, e.g. lognormal:visibility_km,median=10,sigma=0.8",
+    )
+    p.add_argument(
+        "--availability",
+        type=float,
+        nargs="+",
+        metavar="A",
+        help="with --climatology: the range reached with availability A (default 0.9)",
+    )
+    p.add_argument(
+        "--climatology-nodes",
+        type=int,
+        metavar="K",
+        help="quantile nodes of a distribution SPEC (default 64; error <= 1/(2K))",
+    )
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)

@@ -1,0 +1,96 @@
+"""``lrfcal plan``: candidate trials ranked by expected information (lrfcal.decisions.plan;
+target and candidate-file syntax in lrfcal.decisions.target)."""
+
+from __future__ import annotations
+
+from lrfcal.cli.common import UserError, check_scene, forecast_provenance, int_at_least, setup_jax
+from lrfcal.cli.paths import FIGURE
+
+PATHS = (
+    ("posterior", "scene", "candidates"),
+    (("out", (".csv", ".nc")), ("plot", FIGURE)),
+    None,
+    (),
+)
+
+
+def run(args) -> int:
+    setup_jax()
+    import lrfcal
+    from lrfcal.decisions.plan import plan
+    from lrfcal.decisions.plan_io import format_plan, plot_plan, write_plan
+    from lrfcal.decisions.target import load_candidates, parse_target
+
+    try:
+        posterior = lrfcal.read_posterior(args.posterior)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    scene = lrfcal.load_scene(args.scene) if args.scene else None
+    if scene is not None:
+        check_scene(posterior, scene, args.posterior, strict=args.strict)
+    target = parse_target(args.target, scene, posterior)
+    cands = load_candidates(args.candidates, posterior)
+    ds = plan(
+        posterior,
+        scene,
+        cands,
+        target=target,
+        method=args.method,
+        inner_draws=args.inner_draws,
+        outer_draws=args.outer_draws,
+        max_draws=args.max_draws,
+        seed=args.seed,
+    )
+    ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    print(format_plan(ds, args.top))
+    if args.out:
+        write_plan(ds, args.out)
+        print(f"\nwrote {args.out}")
+    if args.plot:
+        from lrfcal.plots import save_figure
+
+        save_figure(plot_plan(ds, args.top), args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    from lrfcal.decisions.plan import DEFAULTS, METHODS
+
+    p = sub.add_parser("plan", help="the next trial to run: candidates ranked by information")
+    p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")
+    p.add_argument("--scene", help="the scene (default: the calibrated one)")
+    p.add_argument(
+        "--candidates",
+        required=True,
+        metavar="FILE.csv",
+        help="candidate rows: observation CSV without observed values (point: no range; "
+        "trial: range_m + shots), group columns and scene-field overrides",
+    )
+    p.add_argument(
+        "--target",
+        default="rmax",
+        metavar="QUANTITY",
+        help="rmax[:FIELD=V,...] (default: log R_max at the scene's condition), "
+        "r_pd:P[,FIELD=V,...], or eig (information gain on log C·ρ·cos φ and α)",
+    )
+    p.add_argument("--method", choices=METHODS, default="nmc", help="nested MC or Bayes linear")
+    p.add_argument(
+        "--inner-draws",
+        type=int_at_least(2),
+        default=DEFAULTS["inner_draws"],
+        help="nested MC: draws reweighted per simulated outcome",
+    )
+    p.add_argument(
+        "--outer-draws",
+        type=int_at_least(2),
+        default=DEFAULTS["outer_draws"],
+        help="nested MC: simulated outcomes",
+    )
+    p.add_argument("--max-draws", type=int_at_least(4), default=DEFAULTS["max_draws"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--top", type=int_at_least(1), metavar="K", help="print/plot the best K")
+    p.add_argument("--out", help="F.csv (the ranked table) or F.nc (the whole Dataset)")
+    p.add_argument("--plot", help="ranked bar chart, e.g. F.png")
+    p.add_argument("--strict", action="store_true", help="a different --scene is an error")
+    p.set_defaults(func=run)

@@ -1,0 +1,57 @@
+"""``lrfcal report``: the calibration-report notebook, rendered to HTML."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from lrfcal.cli.common import (
+    UserError,
+)
+
+PATHS = (("posterior", "scene", "data", "priors"), (("out", (".html", ".htm")),), None, ())
+
+
+def run(args) -> int:
+    from lrfcal.report import ReportError, render_report
+
+    post = Path(args.posterior)
+    if not post.exists():
+        raise UserError(f"{post}: no such posterior file")
+    from lrfcal.inference.calibrate import read_posterior
+
+    try:  # before the notebook starts: a bad input is exit 2 naming it, not a failed cell
+        read_posterior(post)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    for flag, val in (("--scene", args.scene), ("--data", args.data), ("--priors", args.priors)):
+        if val and not Path(val).exists():
+            raise UserError(f"{flag}: {val}: no such file")
+    if not str(args.out).endswith((".html", ".htm")):
+        raise UserError(f"--out: {args.out}: expected an .html file")
+    print(f"running the calibration-report notebook on {post} ...", file=sys.stderr)
+    try:
+        render_report(
+            post.resolve(),
+            args.out,
+            scene_path=args.scene,
+            data_path=args.data,
+            priors_path=args.priors,
+            timeout=args.timeout,
+        )
+    except ReportError as e:
+        print(f"error: report notebook: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("report", help="calibration report (HTML) from a posterior")
+    p.add_argument("posterior")
+    p.add_argument("--out", required=True, help="REPORT.html (written atomically)")
+    p.add_argument("--scene", help="scene file (default: the text stored in the posterior)")
+    p.add_argument("--data", help="data file (default: the path stored in the posterior)")
+    p.add_argument("--priors", help="priors file, for the reproducibility hashes")
+    p.add_argument("--timeout", type=int, default=900, help="per-cell time limit [s]")
+    p.set_defaults(func=run)

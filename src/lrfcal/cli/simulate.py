@@ -1,0 +1,73 @@
+"""``lrfcal simulate``: synthetic observations from known parameters."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lrfcal.cli.common import (
+    UserError,
+    float_list,
+    setup_jax,
+)
+
+PATHS = (("scene",), (("out", (".csv",)),), None, ())
+
+
+def run(args) -> int:
+    setup_jax()
+    import lrfcal
+    from lrfcal.simulate import parse_conditions, simulate, write_csv_atomic, write_truth
+
+    if args.n < 0 or (args.n == 0 and not (args.trials or args.censored)):
+        raise UserError(f"--n: must be >= 1 (or 0 with --trials/--censored), got {args.n}")
+    scene = lrfcal.load_scene(args.scene)
+    truth = {}
+    for item in args.set or []:
+        if "=" not in item:
+            raise UserError(f"--set: expected NAME=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            truth[k.strip()] = float(v)
+        except ValueError:
+            raise UserError(f"--set {k}: not a number: {v!r}") from None
+    try:
+        conds = parse_conditions(args.conditions) if args.conditions else None
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    trials = float_list("--trials", args.trials.split(","), positive=True) if args.trials else None
+    rows, tr = simulate(
+        scene,
+        args.n,
+        seed=args.seed,
+        sigma_obs=args.sigma_obs,
+        conditions=conds,
+        censored=args.censored,
+        trials=trials,
+        shots=args.shots,
+        truth=truth,
+    )
+    out = Path(args.out)
+    write_csv_atomic(
+        rows,
+        out,
+        f"Simulated by lrfcal simulate {args.scene} --n {args.n} "
+        f"--seed {args.seed}; truth in {out.name}.truth.json",
+    )
+    write_truth(tr, out.with_name(out.name + ".truth.json"))
+    print(f"wrote {len(rows)} rows to {out} and the truth to {out.name}.truth.json")
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("simulate", help="synthetic observations from known parameters")
+    p.add_argument("scene")
+    p.add_argument("--n", type=int, required=True, help="point rows per condition")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--conditions", help="name:extinction_per_km,... (one group each)")
+    p.add_argument("--censored", type=int, default=0, help="censored rows per condition")
+    p.add_argument("--trials", help="comma-separated ranges [m] for detection trials")
+    p.add_argument("--shots", type=int, default=50)
+    p.add_argument("--sigma-obs", type=float, default=0.05)
+    p.add_argument("--set", action="append", help="true value, e.g. C=0.3 (repeatable)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=run)

@@ -1,0 +1,350 @@
+r"""Design for a requirement: the least design value that meets it over the posterior.
+
+A requirement (:mod:`lrfcal.decisions.requirement`) names a quantity q(x; θ) per
+posterior draw θ_s (R at P_d = p, R_max, or P_d at a range) and a bound b; it holds at
+design value x when the (1 − c) quantile Q(x) of q(x; θ_s) over the draws is ≥ b (at
+least a share c of the draws meets the bound). Q uses NumPy's linear quantile rule, so
+its gradient is the interpolated gradient of the draws at the two order statistics.
+
+**One variable.** Q is evaluated on a grid over the bounds (log-spaced when the lower
+bound is positive, and the solve then runs in log x). The grid gives the sense: Q
+increasing (larger is better, e.g. ``pulse_energy_J``) asks for the *minimal* x, Q
+decreasing (e.g. ``nep_W``) for the *maximal* x. A sign change of g = log Q − log b
+(ranges) or Q − b (P_d) between grid points brackets the root, which safeguarded Newton
+(bisection when a step leaves the bracket) refines with dg/dx from ``jax.grad``. The
+implicit function theorem then gives dx*/db = −(∂g/∂b)/(∂g/∂x). No crossing: the
+requirement is met over the whole range (the answer is the cheapest bound) or nowhere
+(the output names the best value and its Q). A Q that is not monotone on the grid has
+no single answer: every crossing is refined and reported, and ``design_value`` is NaN.
+
+**Two variables** (x₁, x₂): for each of ``n_curve`` values of x₁ (the first ``vary``)
+the 1-D answer in x₂: the trade-off curve.
+
+Every program is compiled once per structure (scene effects, fields, quantity, draw
+count, batch size); the requirement's bound and the bounds of the variables are data.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from lrfcal.decisions.design_solve import DesignError, design_axis, design_kernel, solve_rows
+from lrfcal.decisions.requirement import Requirement, parse_requirement
+from lrfcal.forecast import check_group, forecast_knobs, posterior_draws, scene_from_posterior
+from lrfcal.forecast_plan import overridden_params
+from lrfcal.scene import Scene, SceneError, resolve_field, validate_override, with_params
+from lrfcal.schema import RANGE_UNITS
+
+__all__ = ["design", "DesignError", "plot_design", "MARGIN_QUANTILES", "DEFAULT_GRID"]
+
+#: Grid points over the solved variable's bounds before the Newton refine. The grid only
+#: finds the sense and the brackets (the root is refined to ``xtol``); 17 against 33
+#: changed no answer of the tests and halved the grid cost (benchmarks/design.py).
+DEFAULT_GRID = 17
+
+#: Quantiles of the per-draw margin q(x*; θ) − b reported at the design point.
+MARGIN_QUANTILES = (0.05, 0.5, 0.95)
+
+
+# ---------------------------------------------------------------------------- set-up
+def _check_value(scene: Scene, key: str, value, where: str) -> float:
+    try:
+        v = float(value)
+        validate_override(scene, key, v, where)
+    except (TypeError, ValueError) as e:
+        raise DesignError(
+            str(e)
+            if isinstance(e, SceneError)
+            else f"{where}: {key}: expected a number, got {value!r}"
+        ) from None
+    return v
+
+
+def _check_vary(scene: Scene, vary: dict, conditions: dict) -> dict:
+    """{field as given: (lo, hi)} validated: known field of this scene, lo < hi, both in
+    range, not also a condition; at most two."""
+    if not 1 <= len(vary) <= 2:
+        raise DesignError(f"vary: give one or two design variables, got {len(vary)}")
+    taken = {resolve_field(k): k for k in conditions}
+    out = {}
+    for key, bounds in vary.items():
+        where = f"vary {key}"
+        try:
+            field = resolve_field(key)
+        except SceneError as e:
+            raise DesignError(f"{where}: {e}") from None
+        if field in taken:
+            raise DesignError(f"{where}: {key} is also set as a condition ({taken[field]})")
+        taken[field] = key
+        try:
+            lo, hi = bounds
+        except (TypeError, ValueError):
+            raise DesignError(f"{where}: expected bounds (LO, HI), got {bounds!r}") from None
+        lo, hi = _check_value(scene, key, lo, where), _check_value(scene, key, hi, where)
+        if not lo < hi:
+            raise DesignError(f"{where}: lower bound {lo:g} must be below upper bound {hi:g}")
+        try:
+            with_params(scene, **{key: lo})
+        except SceneError as e:
+            raise DesignError(f"{where}: {e}") from None
+        out[key] = (lo, hi)
+    return out
+
+
+@dataclasses.dataclass
+class _Problem:
+    """A checked design request: the scene with its conditions, the draws, the knobs."""
+
+    req: Requirement
+    scene: Scene
+    knobs: dict
+    cond: dict
+    vary: dict
+    draws: dict
+    sigma: object
+    n_draws: int
+    static: dict
+
+    def evaluate(self, coords):
+        """(g, dg/dt, per-draw quantity) as NumPy arrays at the points ``coords`` (B, k)."""
+        out = design_kernel(
+            self.scene,
+            self.draws,
+            self.sigma,
+            jnp.asarray(coords, self.knobs["dtype"]),
+            self.req.bound,
+            1.0 - self.req.credibility,
+            newton_steps=self.knobs["newton_steps"],
+            **self.static,
+        )
+        return tuple(np.asarray(o, float) for o in out)
+
+
+def _setup(posterior, scene, requirement, vary, group, max_draws, seed, newton_steps,
+           ints, conditions) -> _Problem:  # fmt: skip
+    """Check the request and gather what the kernel needs (a DesignError if bad)."""
+    req = requirement if isinstance(requirement, Requirement) else parse_requirement(requirement)
+    scene = scene_from_posterior(posterior) if scene is None else scene
+    scene, knobs = forecast_knobs(scene, posterior, newton_steps=newton_steps)
+    for name, val in ints.items():
+        if not isinstance(val, int) or isinstance(val, bool) or val < 2:
+            raise DesignError(f"{name}: expected an integer >= 2, got {val!r}")
+    cond = {}
+    for key, val in conditions.items():
+        try:
+            resolve_field(key)
+        except SceneError as e:
+            raise DesignError(f"condition {key}: {e}") from None
+        cond[key] = _check_value(scene, key, val, "condition")
+    vary = _check_vary(scene, dict(vary), cond)
+    scene = (with_params(scene, **cond) if cond else scene).astype(knobs["dtype"])
+    noise = "threshold_factor" in scene.params
+    if req.kind == "pd_at_range" and not noise:
+        same = f"R_pd>={req.level / RANGE_UNITS['km']:g}km@{req.bound:g},cred={req.credibility:g}"
+        raise DesignError(
+            f"requirement {req.text!r}: Pd(R) needs a noise model (receiver.threshold_factor);"
+            f" for a hard threshold use the equivalent R_pd>=R@P, here {same!r}"
+        )
+    draws = posterior_draws(
+        posterior, group, max_draws=max_draws, seed=seed, skip=overridden_params([*cond, *vary])
+    )
+    sigma = draws.pop("sigma_obs", None)
+    if not draws and sigma is None:
+        raise DesignError("the posterior has no draws left once the conditions are set")
+    n_draws = len(next(iter(draws.values())) if draws else sigma)
+    dt = knobs["dtype"]
+    static = dict(
+        fields=tuple(vary),
+        logs=tuple(v[0] > 0 for v in vary.values()),  # as design_axis: log when lo > 0
+        kind=req.kind,
+        level=float(req.level) if req.level is not None else 0.0,
+        has_sigma=sigma is not None and not noise,
+    )
+    return _Problem(
+        req=req,
+        scene=scene,
+        knobs=knobs,
+        cond=cond,
+        vary=vary,
+        draws={k: jnp.asarray(v, dt) for k, v in draws.items()},
+        sigma=jnp.asarray(np.zeros(n_draws) if sigma is None else sigma, dt),
+        n_draws=n_draws,
+        static=static,
+    )
+
+
+def design(
+    posterior,
+    scene: Scene | None,
+    requirement: str | Requirement,
+    vary: dict[str, tuple[float, float]],
+    *,
+    group: dict[str, str] | None = None,
+    max_draws: int | None = 4000,
+    seed: int = 0,
+    n_grid: int = DEFAULT_GRID,
+    n_curve: int = 21,
+    xtol: float = 1e-10,
+    max_iter: int = 60,
+    newton_steps: int | None = None,
+    **conditions: float,
+) -> xr.Dataset:
+    """What it takes to meet ``requirement``: the least design value over the bounds.
+
+    Args:
+        posterior: a DataTree from :func:`lrfcal.calibrate` / :func:`lrfcal.read_posterior`.
+        scene: the scene to design (None: the calibrated one).
+        requirement: a string (:mod:`lrfcal.decisions.requirement`), e.g.
+            ``"R_pd>=5km@0.9,cred=0.95"``, or a :class:`Requirement`.
+        vary: ``{field: (lo, hi)}`` in the field's file units (one or two fields; scene
+            fields as in the scene file, dotted or a unique short name). With two, the
+            first is the trade-off curve's axis and the second is solved for.
+        group: the group of per-group parameters, e.g. ``{"condition": "haze"}``.
+        max_draws: posterior draws used (a random subset; None: all).
+        seed: which subset.
+        n_grid: grid points over the solved variable's bounds (bracketing, sense,
+            monotonicity check, the plotted curve).
+        n_curve: points of the trade-off curve (two variables only).
+        xtol: relative tolerance of the root in the solve coordinate (log x or x).
+        max_iter: Newton/bisection iterations at most.
+        newton_steps: R_max / R_p solver steps (default: the posterior's).
+        conditions: fixed scene fields, e.g. ``visibility_km=10`` (replaces α's draws).
+
+    Returns:
+        A Dataset (variables in the module docstring and in ``attrs["variables"]``):
+        ``design_value`` [the solved field's unit], ``met``, ``status`` (``root``,
+        ``met_everywhere``, ``not_met``, ``not_monotone``), ``sense`` (``minimal``: Q
+        grows with x; ``maximal``: it falls), ``credible_value`` Q(x*) [m or 1],
+        ``d_design_d_required`` dx*/db [field unit per m, or per 1 for P_d; 0 where
+        met at a bound, NaN where not met], ``d_credible_d_design`` dQ/dx at x*,
+        ``fraction_meeting`` (share of draws with q ≥ b at x*), ``margin`` q(x*; θ_s) − b
+        per draw and ``margin_quantiles``, ``grid_value`` and ``grid_credible`` (Q on
+        the grid), ``crossings`` (every crossing; NaN-padded). One variable: scalars;
+        two: along ``curve`` with ``curve_value`` the first variable.
+    """
+    pb = _setup(
+        posterior, scene, requirement, vary, group, max_draws, seed, newton_steps,
+        {"n_grid": n_grid, "n_curve": n_curve, "max_iter": max_iter}, conditions,
+    )  # fmt: skip
+    fields, logs = pb.static["fields"], pb.static["logs"]
+    if len(fields) == 2:
+        curve_t = design_axis(*pb.vary[fields[0]], n_curve)[1]
+        fixed = curve_t[:, None]
+    else:
+        fixed = np.zeros((1, 0))
+    grid = design_axis(*pb.vary[fields[-1]], n_grid)[1]
+    g_grid, t, status, sense, crossings = solve_rows(
+        pb.evaluate, fixed, grid, xtol=xtol, max_iter=max_iter
+    )
+    at = np.concatenate([fixed, np.where(np.isnan(t), grid[0], t)[:, None]], 1)
+    g, dg, per = pb.evaluate(at)
+    ds = _dataset(
+        pb.req, t, status, sense, crossings, g, dg, per, g_grid, grid, logs[-1], pb.vary[fields[-1]]
+    )
+    if len(fields) == 2:
+        ds = ds.assign_coords(curve_value=("curve", np.exp(curve_t) if logs[0] else curve_t))
+    else:
+        ds = ds.isel(curve=0, drop=True)
+    ds.attrs.update(_attrs(pb, posterior, group, seed, max_draws))
+    return ds
+
+
+def _attrs(pb: _Problem, posterior, group, seed, max_draws) -> dict:
+    req, fields = pb.req, pb.static["fields"]
+    return {
+        "requirement": req.text or req.describe(),
+        "requirement_text": req.describe(),
+        "quantity": req.kind,
+        "bound": float(req.bound),
+        "bound_unit": req.unit,
+        "credibility": float(req.credibility),
+        "level": pb.static["level"],
+        "vary": json.dumps({k: list(v) for k, v in pb.vary.items()}),
+        "solved_field": fields[-1],
+        "curve_field": fields[0] if len(fields) == 2 else "",
+        "conditions": json.dumps(pb.cond),
+        "group": json.dumps(check_group(posterior, group)),
+        "scene": pb.scene.config.name,
+        "draws": int(pb.n_draws),
+        "seed": int(seed),
+        **dict(pb.knobs),
+        "max_draws": "all" if max_draws is None else int(max_draws),
+    }
+
+
+def _dataset(req, t, status, sense, crossings, g, dg, per, g_grid, grid, log_axis, bounds):
+    """The design Dataset along ``curve`` (one row per solved problem)."""
+    b = req.bound
+    x = np.exp(t) if log_axis else t
+    x = np.where(t == grid[0], bounds[0], np.where(t == grid[-1], bounds[1], x))  # exact ends
+    dx_dt = x if log_axis else np.ones_like(x)
+    big_q = np.exp(g) * b if req.is_range else g + b
+    dq_dt = big_q * dg if req.is_range else dg
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dt_db = (1.0 / b if req.is_range else 1.0) / dg
+    d_req = np.where(
+        status == "root", dx_dt * dt_db, np.where(status == "met_everywhere", 0, np.nan)
+    )
+    ok = status != "not_monotone"
+    margin = np.where(ok[:, None], per - b, np.nan)
+    width = max(1, max(len(c) for c in crossings))
+    cross = np.full((len(t), width), np.nan)
+    for r, c in enumerate(crossings):
+        cross[r, : len(c)] = np.exp(c) if log_axis else c
+    grid_x = np.exp(grid) if log_axis else grid
+    grid_q = np.exp(g_grid) * b if req.is_range else g_grid + b
+    words = {1: "minimal", -1: "maximal", 0: "not monotone"}
+    with np.errstate(invalid="ignore"):
+        frac = np.where(ok, np.mean(per >= b, axis=-1), np.nan)
+    dv = {
+        "design_value": ("curve", np.where(ok, x, np.nan)),
+        "met": ("curve", np.isin(status, ("root", "met_everywhere"))),
+        "status": ("curve", status.astype(str)),
+        "sense": ("curve", np.array([words[int(s)] for s in sense])),
+        "credible_value": ("curve", np.where(ok, big_q, np.nan)),
+        "d_design_d_required": ("curve", d_req),
+        "d_credible_d_design": ("curve", np.where(ok, dq_dt / dx_dt, np.nan)),
+        "fraction_meeting": ("curve", frac),
+        "margin": (("curve", "sample"), margin),
+        "margin_quantiles": (("quantile", "curve"), np.quantile(margin, MARGIN_QUANTILES, -1)),
+        "grid_credible": (("curve", "grid"), grid_q),
+        "crossings": (("curve", "crossing"), cross),
+    }
+    coords = {"quantile": np.asarray(MARGIN_QUANTILES), "grid_value": ("grid", grid_x)}
+    return xr.Dataset(dv, coords)
+
+
+def plot_design(ds: xr.Dataset):
+    """1-D: the credible quantity against the variable, the requirement and the answer;
+    2-D: the trade-off curve. Returns a matplotlib Figure."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    f, unit = ds.attrs["solved_field"], ds.attrs["bound_unit"]
+    scale, uname = (1.0 / RANGE_UNITS["km"], " [km]") if unit == "m" else (1.0, "")
+    log_x = bool(np.all(ds.grid_value.values > 0))
+    if "curve" not in ds.dims:
+        ax.plot(ds.grid_value, ds.grid_credible * scale, "-o", ms=3, label="credible quantity")
+        ax.axhline(ds.attrs["bound"] * scale, color="k", ls="--", label="requirement")
+        if np.isfinite(float(ds.design_value)):
+            ax.axvline(float(ds.design_value), color="C3", label=f"answer ({ds.status.values})")
+        ax.set_xlabel(f)
+        ax.set_ylabel(f"{ds.attrs['quantity']}, {ds.attrs['credibility']:.0%} credible{uname}")
+    else:
+        c = ds.attrs["curve_field"]
+        met = ds.met.values
+        ax.plot(ds.curve_value[met], ds.design_value[met], "-o", ms=3, label="meets it")
+        ax.set_xlabel(c)
+        ax.set_ylabel(f)
+        ax.set_yscale("log" if log_x else "linear")
+        log_x = bool(np.all(ds.curve_value.values > 0))
+    ax.set_xscale("log" if log_x else "linear")
+    ax.set_title(ds.attrs["requirement_text"], fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

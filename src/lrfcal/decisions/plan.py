@@ -1,0 +1,369 @@
+r"""``lrfcal plan``: rank candidate trials by what they are expected to teach.
+
+Parameters θ: the log of every calibrated parameter (C, ρ, cos φ, α per condition, ...)
+and log σ_obs. C, ρ and cos φ enter the range equation through C·ρ·cos φ only (PHYSICS.md
+§6), which in log coordinates is a linear combination, so every quantity below depends
+on the identified combination (log C·ρ·cos φ, α per condition) alone.
+
+A candidate row predicts, per draw, through the one observation model
+(:func:`lrfcal.inference.model.predict_rows`, per-row scenes of
+:mod:`lrfcal.inference.observation`):
+
+* a **point** row: y = log R_rep,max(θ) + σ_obs·ε;
+* a **trial** row: y ~ Binomial(shots, P_d(range; θ)).
+
+Scores (``target``, see :mod:`lrfcal.decisions.target`):
+
+* variance targets (``rmax``, ``r_pd``): the expected reduction of the posterior
+  variance of g(θ) (log R_max or log R_p at a stated condition),
+  Var[g] − E_y[Var[g | y]];
+* ``eig``: the expected information gain on θ, E_y[KL(p(θ|y) ‖ p(θ))] [nats]. σ_obs
+  is a plug-in here (σ̂ with σ̂⁻² = E[σ_obs⁻²]): the gain is on (log C·ρ·cos φ, α).
+
+Two estimators (``method``):
+
+* ``"nmc"`` (default), nested Monte Carlo: ``outer_draws`` draws θ_n with a simulated
+  outcome y_n each (common random numbers: the same ε_n / uniform u_n for every
+  candidate, so scores of different candidates are compared on the same noise), and
+  ``inner_draws`` other draws θ_m reweighted by p(y_n | θ_m) (self-normalised
+  importance sampling). Var[g|y_n] ≈ Σ w_m (g_m − ḡ_w)²;
+  EIG ≈ mean_n[log p(y_n|θ_n) − log mean_m p(y_n|θ_m)]. A trial's count has only
+  shots + 1 values, so for trial rows y is summed over its support instead of sampled
+  (the same expectation, no outcome noise; cost ∝ shots). Both have O(1/M) bias. The
+  standard error (``score_se``, ``eig_se``) adds the outer draws' spread and the
+  inner draws' part (spread over 4 disjoint batches of the inner draws / 2).
+* ``"linear"``, Bayes linear (statistical linearisation over the draws): (g, y) are
+  taken jointly Gaussian with the moments of the posterior draws, μ(θ) = E[y|θ] and
+  v(θ) = Var[y|θ] (point: log R_max and σ_obs²; trial: shots·P_d and
+  shots·P_d(1−P_d)): Var[g|y] = Var g − Cov(g, μ)²/(Var μ + E v) and
+  EIG = ½ log(1 + Var μ/E v). Exact for a linear-Gaussian model; for any model its
+  Var[g|y] bounds E_y[Var(g|y)] from above (its reduction is conservative). Its EIG
+  has no such bound: for a trial whose P_d is 0 or 1 for most draws it overstates
+  (reference (a), haze at 2300 m: 0.12 nats against 0.010 summed exactly).
+  Deterministic and cheap; validated against nested MC in tests/decisions/test_plan.py.
+
+With ``control=True`` (default) the NMC variance score uses the Bayes-linear one as a
+control variate, NMC(inner) − linear(inner) + linear(all draws): the two move together
+with the choice of inner draws, so this removes most of the inner-draw noise.
+
+Why not a Jacobian per draw (Laplace, F = E_θ[Jᵀ R⁻¹ J], Σ' = (Σ⁻¹ + F)⁻¹)? On
+reference problem (a) the data pin a combination of log C·ρ·cos φ and α along which
+log R_max barely moves, while ∂ log R_max/∂ log α varies by ±30 % over the draws (it
+is proportional to α·R): the local Jacobians miss that cancellation, and the Fisher
+average overstated a clear-day point row's variance reduction about sevenfold (6.8 %
+against 1 % by nested MC and by the draw moments).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import tomllib
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from lrfcal.data import KIND_POINT, KIND_TRIAL
+from lrfcal.decisions.plan_estimators import linear_scores, nmc_scores
+from lrfcal.decisions.target import Candidates, PlanError, Target, load_candidates, parse_target
+from lrfcal.forecast import posterior_draws, scene_from_posterior
+from lrfcal.inference.model import CalibrationError, build_problem, predict_rows
+from lrfcal.inference.observation import (
+    log_reported_max_range,
+    reported_range_at_probability,
+    scene_with_values,
+)
+from lrfcal.inference.priors import PriorError, parse_priors
+from lrfcal.rmax import DEFAULT_NEWTON_STEPS
+from lrfcal.scene import Scene, SceneError, with_params
+
+__all__ = ["plan", "plan_problem", "parameter_draws", "PlanError", "METHODS", "DEFAULTS"]
+
+METHODS = ("nmc", "linear")
+#: Default knobs: inner draws (NMC reweighting / linear Fisher average), outer draws
+#: (NMC simulated outcomes) and the posterior draws taken at most.
+DEFAULTS = {"inner_draws": 500, "outer_draws": 1000, "max_draws": 4000}
+
+
+# --------------------------------------------------------------------------- draws
+def _layout(posterior) -> tuple[tuple[str, str | None, int], ...]:
+    """(name, group column or None, size) of every coordinate block of θ."""
+    free = json.loads(posterior.attrs.get("free_parameters", "[]"))
+    priors = json.loads(posterior.attrs.get("priors_json", "{}"))
+    labels = json.loads(posterior.attrs.get("group_labels", "{}"))
+    post = posterior["posterior"]
+    out = []
+    for name in [*free, "sigma_obs"]:
+        if name not in post.data_vars:
+            continue
+        col = priors.get(name, {}).get("per")
+        out.append((name, col, len(labels[col]) if col else 1))
+    return tuple(out)
+
+
+def parameter_draws(posterior, *, max_draws: int | None, seed: int = 0):
+    """(θ draws (S, D): log of each parameter, layout) from a posterior, the draws of
+    every group label aligned (one :func:`lrfcal.forecast.posterior_draws` per label)."""
+    layout = _layout(posterior)
+    labels = json.loads(posterior.attrs.get("group_labels", "{}"))
+    cols = {col for _, col, _ in layout if col}
+    base = posterior_draws(posterior, {c: str(labels[c][0]) for c in cols})
+    blocks = []
+    for name, col, _size in layout:
+        if col is None:
+            blocks.append(np.log(base[name])[:, None])
+            continue
+        per = [posterior_draws(posterior, {col: str(lab)})[name] for lab in labels[col]]
+        blocks.append(np.log(np.stack(per, axis=1)))
+    theta = np.concatenate(blocks, axis=1)
+    if max_draws is not None and theta.shape[0] > max_draws:
+        idx = np.random.default_rng(seed).choice(theta.shape[0], max_draws, replace=False)
+        theta = theta[idx]
+    if not np.all(np.isfinite(theta)):
+        raise PlanError("posterior: a parameter draw is not positive (log is not finite)")
+    return theta, layout
+
+
+def _unflatten(theta, layout) -> dict:
+    out, i = {}, 0
+    for name, col, size in layout:
+        v = jnp.exp(theta[i : i + size])
+        out[name] = v if col else v[0]
+        i += size
+    return out
+
+
+# --------------------------------------------------------------------------- models
+def plan_problem(posterior, scene: Scene, candidates: Candidates):
+    """The calibration problem of the candidate rows (placeholder observed values): the
+    posterior's priors, so the rows are validated exactly as data would be."""
+    try:
+        priors = parse_priors(tomllib.loads(posterior.attrs["priors_toml"]), "posterior")
+        steps = int(posterior.attrs.get("newton_steps", DEFAULT_NEWTON_STEPS))
+        return build_problem(scene, candidates.obs, priors, newton_steps=steps)
+    except (CalibrationError, PriorError, SceneError) as e:
+        raise PlanError(str(e)) from None
+
+
+@functools.lru_cache(maxsize=16)
+def _programs(spec, layout, target: Target | None, newton_steps: int):
+    """Jitted per-draw programs (vmapped over draws) for one structure."""
+
+    def predict(data, theta):
+        pred = predict_rows(spec, data, _unflatten(theta, layout))
+        return jnp.concatenate([pred[b] for b in ("point", "trial") if b in pred])
+
+    def target_value(scene, codes, theta):
+        vals = _unflatten(theta, layout)
+        sigma = vals.pop("sigma_obs", None)
+        phys = {}
+        for name, col, _ in layout:
+            if name == "sigma_obs" or (col and col not in codes):
+                continue  # a group the target does not name: the scene's value
+            phys[name] = vals[name][codes[col]] if col else vals[name]
+        s = scene_with_values(scene, phys)
+        if target.fields:
+            s = with_params(s, **dict(target.fields))
+        if target.kind == "rmax":
+            return log_reported_max_range(s, newton_steps=newton_steps)[0]
+        rp = reported_range_at_probability(s, target.p, sigma=sigma, newton_steps=newton_steps)
+        return jnp.log(rp)
+
+    progs = {"predict": jax.jit(jax.vmap(predict, in_axes=(None, 0)))}
+    if target is not None and target.is_variance:
+        progs["target"] = jax.jit(jax.vmap(target_value, in_axes=(None, None, 0)))
+    return progs
+
+
+def _order(obs) -> np.ndarray:
+    """Candidate index of each prediction column (point rows first, then trials)."""
+    return np.concatenate([obs.rows(KIND_POINT), obs.rows(KIND_TRIAL)])
+
+
+def _target_codes(posterior, target: Target) -> dict:
+    labels = json.loads(posterior.attrs.get("group_labels", "{}"))
+    return {c: jnp.asarray([str(x) for x in labels[c]].index(lab)) for c, lab in target.group}
+
+
+# --------------------------------------------------------------------------- scores
+def _sigma(theta, layout) -> np.ndarray:
+    names = [n for n, _, _ in layout]
+    if "sigma_obs" not in names:
+        return np.ones(theta.shape[0])
+    return np.exp(theta[:, -1])  # sigma_obs is the last block (size 1)
+
+
+# --------------------------------------------------------------------------- the plan
+def _check_int(name: str, value, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+        raise PlanError(f"{name}: expected an integer >= {lo}, got {value!r}")
+    return int(value)
+
+
+def plan(
+    posterior,
+    scene: Scene | None,
+    candidates: Candidates | str | Path,
+    *,
+    target: str | Target = "rmax",
+    method: str = "nmc",
+    inner_draws: int = DEFAULTS["inner_draws"],
+    outer_draws: int = DEFAULTS["outer_draws"],
+    max_draws: int | None = DEFAULTS["max_draws"],
+    seed: int = 0,
+    control: bool = True,
+) -> xr.Dataset:
+    """Rank candidate trials by expected information (module docstring).
+
+    Args:
+        posterior: a calibration posterior (``lrfcal.calibrate`` / ``read_posterior``).
+        scene: the scene (None: the posterior's own).
+        candidates: a candidate CSV path or :func:`load_candidates` result.
+        target: ``"rmax[:FIELD=V,...]"``, ``"r_pd:P[,...]"`` or ``"eig"``.
+        method: ``"nmc"`` (nested Monte Carlo) or ``"linear"`` (linearised).
+        inner_draws: NMC reweighted draws per simulated outcome; linear: draws the
+            Fisher information is averaged over.
+        outer_draws: NMC simulated outcomes (at most the draws left after the inner).
+        max_draws: posterior draws taken at most (a seeded subsample).
+        control: NMC variance scores use the Bayes-linear score as a control variate:
+            NMC(inner) − linear(inner) + linear(all draws), which removes most of the
+            inner-draw sampling noise (the two move together); False: plain NMC.
+
+    Returns:
+        a Dataset over ``candidate`` (file order): ``name``, ``row``, ``description``,
+        ``score`` (the ranking quantity: expected variance reduction of the target
+        [(log m)²] or EIG [nats]), ``score_se``, ``rank`` (1 = best), ``eig``, ``eig_se``,
+        ``var_before``, ``var_after``, ``var_reduction_fraction``; attrs record
+        the target, method and knobs.
+    """
+    if method not in METHODS:
+        raise PlanError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    inner = _check_int("inner_draws", inner_draws, 2)
+    outer = _check_int("outer_draws", outer_draws, 2)
+    if max_draws is not None:
+        _check_int("max_draws", max_draws, 4)
+    scene = scene_from_posterior(posterior) if scene is None else scene
+    if not isinstance(target, Target):
+        target = parse_target(target, scene, posterior)
+    cands = candidates
+    if not isinstance(cands, Candidates):
+        cands = load_candidates(candidates, posterior)
+    problem = plan_problem(posterior, scene, cands)
+    theta, layout = parameter_draws(posterior, max_draws=max_draws, seed=seed)
+    s = theta.shape[0]
+    if method == "nmc" and inner >= s:
+        raise PlanError(f"inner_draws {inner}: the posterior has only {s} draws (use fewer)")
+    inner = min(inner, s)
+    outer = min(outer, s - inner) if method == "nmc" else 0
+    progs = _programs(
+        problem.spec, layout, target if target.is_variance else None, problem.newton_steps
+    )
+    inv = np.argsort(_order(cands.obs))
+    kind, shots = cands.obs.kind, np.nan_to_num(cands.obs.shots)
+    pred = np.asarray(progs["predict"](problem.data, jnp.asarray(theta)))[:, inv]
+    sig = _sigma(theta, layout)
+    g = None
+    if target.is_variance:
+        codes = _target_codes(posterior, target)
+        g = np.asarray(progs["target"](scene, codes, jnp.asarray(theta)))
+    res = linear_scores(pred, sig, g, kind, shots)
+    if method == "nmc":
+        res = _nested(pred, sig, g, kind, shots, inner, outer, seed + 1, control, res)
+    if not all(np.all(np.isfinite(v)) for v in res.values()):
+        bad = int(np.flatnonzero(~np.isfinite(next(iter(res.values()))))[:1].sum())
+        raise PlanError(f"{cands.obs.path}: {cands.rows[bad]}: the score is not finite")
+    return _dataset(cands, target, method, res, inner, outer, s, seed)
+
+
+#: The inner draws are split into this many batches to estimate the inner-draw part of
+#: the Monte Carlo error (the outer draws' part comes from their spread).
+INNER_BATCHES = 4
+
+
+def _nested_once(pred, sig, g, kind, shots, cut, out, seed, control) -> dict:
+    """One nested-MC estimate from inner draws ``cut`` and outer draws ``out``, the
+    variance score with the Bayes-linear control on those inner draws (``control``)."""
+    res = nmc_scores(
+        pred[cut], pred[out], sig[cut], sig[out], None if g is None else g[cut], kind, shots, seed
+    )
+    if g is not None:
+        res["drop"] = res["var_before"] - res["var_after"]
+        if control:
+            lin = linear_scores(pred[cut], sig[cut], g[cut], kind, shots)
+            res["drop"] = res["drop"] - (lin["var_before"] - lin["var_after"])
+    return res
+
+
+def _nested(pred, sig, g, kind, shots, inner, outer, seed, control, lin_all) -> dict:
+    """Nested MC over the first ``inner`` draws (outer: the next ``outer``), with a
+    standard error that adds the inner-draw part (spread of :data:`INNER_BATCHES`
+    disjoint batches of the inner draws, divided by √batches) to the outer part."""
+    out = slice(inner, inner + outer)
+    full = _nested_once(pred, sig, g, kind, shots, slice(0, inner), out, seed, control)
+    b = INNER_BATCHES if inner >= 2 * INNER_BATCHES else 1
+    edges = np.linspace(0, inner, b + 1).astype(int)
+    parts = [
+        _nested_once(pred, sig, g, kind, shots, slice(lo, hi), out, seed, control)
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+    ] if b > 1 else []  # fmt: skip
+
+    def inner_se(key):
+        if not parts:
+            return 0.0
+        return np.std([p[key] for p in parts], axis=0, ddof=1) / np.sqrt(len(parts))
+
+    res = {"eig": full["eig"], "eig_se": np.hypot(full["eig_se"], inner_se("eig"))}
+    if g is not None:
+        base = lin_all if control else full
+        res["var_before"] = base["var_before"]
+        res["var_after"] = base["var_after"] - full["drop"] if control else full["var_after"]
+        res["var_after_se"] = np.hypot(full["var_after_se"], inner_se("drop"))
+    return res
+
+
+def _dataset(cands, target, method, res, inner, outer, s, seed) -> xr.Dataset:
+    k = cands.n
+    if target.is_variance:
+        score = res["var_before"] - res["var_after"]
+        se = res["var_after_se"]
+        frac = score / res["var_before"]
+    else:
+        score, se, frac = res["eig"], res["eig_se"], np.full(k, np.nan)
+    rank = np.empty(k, int)
+    rank[np.lexsort((np.arange(k), -score))] = np.arange(1, k + 1)
+    nan = np.full(k, np.nan)
+    data = {
+        "name": ("candidate", np.array(cands.names, dtype=object).astype(str)),
+        "row": ("candidate", np.array(cands.rows).astype(str)),
+        "description": ("candidate", np.array([cands.describe(i) for i in range(k)]).astype(str)),
+        "rank": ("candidate", rank),
+        "score": ("candidate", score),
+        "score_se": ("candidate", se),
+        "eig": ("candidate", res["eig"]),
+        "eig_se": ("candidate", res["eig_se"]),
+        "var_before": ("candidate", res.get("var_before", nan)),
+        "var_after": ("candidate", res.get("var_after", nan)),
+        "var_reduction_fraction": ("candidate", frac),
+    }
+    unit = "(log m)^2" if target.is_variance else "nats"
+    what = (
+        "expected reduction of Var[target]" if target.is_variance else "expected information gain"
+    )
+    return xr.Dataset(
+        data,
+        coords={"candidate": np.arange(k)},
+        attrs={
+            "target": target.text,
+            "score": f"{what} [{unit}]",
+            "method": method,
+            "inner_draws": int(inner),
+            "outer_draws": int(outer),
+            "posterior_draws": int(s),
+            "seed": int(seed),
+            "candidates_path": cands.obs.path,
+            "candidates_sha256": cands.obs.sha256,
+        },
+    )

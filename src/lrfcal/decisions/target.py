@@ -1,0 +1,298 @@
+"""Inputs of ``lrfcal plan``: the forecast quantity (``--target``) and the candidate file.
+
+Target syntax (``--target``)::
+
+    rmax                          log reported R_max at the scene's own atmosphere
+    rmax:visibility_km=10         ... at a stated condition (any scene field, file units)
+    rmax:condition=haze           ... under a calibrated group (its α draws)
+    r_pd:0.9,visibility_km=10     log reported R_p, the range where P_d = 0.9
+    eig                           expected information gain on the parameters
+                                  (log C·ρ·cos φ and α per condition) [nats]
+
+Items after the first ``:`` are comma-separated ``KEY=VALUE``: a group column of the
+calibration data (``condition``, ``target``, ``unit``) takes a label; anything else is
+a scene field (``extinction_per_km``, ``incidence_deg``, ...) and takes a number. A
+field replaces the draws of the parameter it sets (``visibility_km`` replaces α, as in
+``lrfcal forecast``); a per-group parameter whose group the target does not name stays
+at the scene file's value (so plain ``rmax`` is the scene's own condition).
+
+Candidate file (CSV, ``#`` lines are comments; the observation CSV style of
+``data/README.md`` without the observed values): one candidate trial per row.
+
+* ``range_m`` (or ``range_km``) and ``shots`` filled: a **trial** row (a binomial count
+  of detections at that reported range; needs a scene with a noise model,
+  ``receiver.threshold_factor``);
+* both empty (or the columns absent): a **point** row (one measured max range,
+  log-normal scatter ``sigma_obs``);
+* group columns ``condition``, ``target``, ``unit`` (labels of the calibration data),
+  scene fields as per-row overrides (empty: the scene's value), and an optional
+  ``name`` column (a label for the tables).
+
+The observed columns (``max_range_m``, ``detections``, ``range_lo_m``...) are refused:
+a candidate has not been run yet.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lrfcal.data import GROUP_COLUMNS, GroupLabels, Observations
+from lrfcal.forecast import ForecastError, check_group
+from lrfcal.scene import Scene, SceneError, resolve_field, validate_override
+from lrfcal.schema import RANGE_UNITS
+
+__all__ = ["PlanError", "Target", "parse_target", "Candidates", "load_candidates"]
+
+KINDS = ("rmax", "r_pd", "eig")
+_OBSERVED = ("max_range", "range_lo", "range_hi", "detections")
+
+
+class PlanError(ForecastError):
+    """Bad plan input (target, candidate file, knob); the message names the culprit."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """A parsed ``--target``: kind, P_d level (``r_pd``), scene fields, group labels."""
+
+    kind: str
+    p: float | None = None
+    fields: tuple[tuple[str, float], ...] = ()
+    group: tuple[tuple[str, str], ...] = ()
+    text: str = "rmax"
+
+    @property
+    def is_variance(self) -> bool:
+        return self.kind != "eig"
+
+
+def parse_target(text: str, scene: Scene | None = None, posterior=None) -> Target:
+    """Parse a target string (module docstring); errors are :class:`PlanError`."""
+    where = f"--target {text!r}"
+    head, _, rest = str(text).strip().partition(":")
+    head = head.strip()
+    if head not in KINDS:
+        raise PlanError(f"{where}: unknown quantity {head!r} (use rmax, r_pd:P or eig)")
+    items = [s.strip() for s in rest.split(",")] if rest.strip() else []
+    if head == "eig" and items:
+        raise PlanError(f"{where}: eig takes no arguments (it is on all calibrated parameters)")
+    p = None
+    if head == "r_pd":
+        if not items or "=" in items[0]:
+            raise PlanError(f"{where}: r_pd needs a detection probability first (r_pd:0.9)")
+        try:
+            p = float(items.pop(0))
+        except ValueError:
+            raise PlanError(f"{where}: P_d level: not a number") from None
+        if not 0.0 < p < 1.0:
+            raise PlanError(f"{where}: P_d level must be in (0, 1), got {p:g}")
+    fields, group = {}, {}
+    for item in items:
+        key, eq, val = (s.strip() for s in item.partition("="))
+        if not eq or not key or not val:
+            raise PlanError(f"{where}: {item!r}: expected KEY=VALUE")
+        if key in fields or key in group:
+            raise PlanError(f"{where}: {key}: given twice")
+        if key in GROUP_COLUMNS:
+            group[key] = val
+            continue
+        try:
+            resolve_field(key)
+            v = float(val)
+        except SceneError as e:
+            raise PlanError(f"{where}: {e}") from None
+        except ValueError:
+            raise PlanError(f"{where}: {key}: not a number: {val!r}") from None
+        try:
+            validate_override(scene, key, v, where)
+        except SceneError as e:
+            raise PlanError(str(e)) from None
+        fields[key] = v
+    if posterior is not None and group:
+        try:
+            check_group(posterior, group, where)
+        except ForecastError as e:
+            raise PlanError(str(e)) from None
+    return Target(head, p, tuple(fields.items()), tuple(group.items()), str(text).strip())
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidates:
+    """Candidate trials: ``obs`` is an :class:`lrfcal.data.Observations` whose observed
+    values are placeholders (max range 1 m, 0 detections: never used), with the group
+    codes in the posterior's label order. ``names`` label the rows; ``rows`` say
+    where each is in the file (``row 3``)."""
+
+    obs: Observations
+    names: tuple[str, ...]
+    rows: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return self.obs.n
+
+    def describe(self, i: int) -> str:
+        """One line: kind, range and shots, groups and overrides of candidate ``i``."""
+        o = self.obs
+        parts = ["trial" if o.kind[i] == 2 else "point"]
+        if o.kind[i] == 2:
+            parts.append(f"{o.range_m[i]:g} m x {int(o.shots[i])}")
+        for col, (codes, labels) in o.groups.items():
+            parts.append(f"{col}={labels[codes[i]]}")
+        for col, field in o.override_columns.items():
+            v = o.overrides[field][i]
+            if not np.isnan(v):
+                parts.append(f"{col}={v:g}")
+        return " ".join(parts)
+
+
+def _read_rows(path: Path):
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise PlanError(f"{path}: cannot read candidates ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise PlanError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    lines = [
+        (i + 1, ln)
+        for i, ln in enumerate(text.splitlines())
+        if ln.strip() and not ln.lstrip().startswith("#")
+    ]
+    if len(lines) < 2:
+        raise PlanError(f"{path}: no candidate rows (a header and at least one row)")
+    out = []
+    for r, (line, ln) in enumerate(lines):
+        label = f"row {r + 1}" + (f" (line {line})" if line != r + 1 else "")
+        try:
+            cells = next(csv.reader([ln], strict=True))
+        except csv.Error as e:
+            raise PlanError(f"{path}: {label}: not valid CSV ({e})") from None
+        out.append((label, [c.strip() for c in cells]))
+    return raw, out
+
+
+def _number(text: str, where: str, integer: bool = False) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise PlanError(f"{where}: not a number: {text!r}") from None
+    if not math.isfinite(v) or v <= 0 or (integer and v != int(v)):
+        what = "a positive integer" if integer else "a positive number"
+        raise PlanError(f"{where}: expected {what}, got {text!r}")
+    return v
+
+
+def _header(path: Path, label: str, header: list[str]):
+    if len(set(header)) != len(header):
+        dup = next(h for h in header if header.count(h) > 1)
+        raise PlanError(f"{path}: {label} (header), column {dup!r}: appears twice")
+    fields, range_col = {}, None
+    for col in header:
+        if col in (*GROUP_COLUMNS, "shots", "name"):
+            continue
+        if col in ("range_m", "range_km"):
+            if range_col:
+                raise PlanError(f"{path}: {label} (header), column {col!r}: range given twice")
+            range_col = col
+            continue
+        if any(col.startswith(b) for b in _OBSERVED):
+            raise PlanError(
+                f"{path}: {label} (header), column {col!r}: an observed value; candidates "
+                "have none (point rows: no range; trial rows: range_m and shots)"
+            )
+        try:
+            fields[col] = resolve_field(col)
+        except SceneError:
+            raise PlanError(
+                f"{path}: {label} (header), column {col!r}: unknown column (expected "
+                "range_m/range_km, shots, name, condition/target/unit or a scene field)"
+            ) from None
+    if (range_col is None) != ("shots" not in header):
+        missing = "shots" if range_col else "range_m"
+        raise PlanError(f"{path}: {label} (header), column {missing!r}: missing (trial rows)")
+    return fields, range_col
+
+
+def load_candidates(path: str | Path, posterior=None) -> Candidates:
+    """Read a candidate CSV (module docstring). With ``posterior``, group labels must be
+    the calibration data's (codes follow its label order)."""
+    path = Path(path)
+    raw, rows = _read_rows(path)
+    (hlabel, header), body = rows[0], rows[1:]
+    fields, range_col = _header(path, hlabel, header)
+    known = json.loads(posterior.attrs.get("group_labels", "{}")) if posterior is not None else {}
+    n = len(body)
+    nan = np.full(n, np.nan)
+    kind = np.zeros(n, np.int32)
+    range_m, shots = nan.copy(), nan.copy()
+    overrides = {f: nan.copy() for f in fields.values()}
+    labels = {c: [] for c in header if c in GROUP_COLUMNS}
+    names = []
+    for r, (label, cells) in enumerate(body):
+        if len(cells) != len(header):
+            raise PlanError(
+                f"{path}: {label}: {len(cells)} cells, the header has {len(header)} columns"
+            )
+        cell = dict(zip(header, cells, strict=True))
+        for c, v in cell.items():
+            if "#" in v:
+                raise PlanError(f"{path}: {label}, column {c!r}: '#' inside a cell")
+        rc, sc = cell.get(range_col, "") if range_col else "", cell.get("shots", "")
+        if bool(rc) != bool(sc):
+            col = range_col if not rc else "shots"
+            raise PlanError(f"{path}: {label}, column {col!r}: empty (a trial needs both)")
+        if rc:
+            scale = RANGE_UNITS["km"] if range_col == "range_km" else 1.0
+            range_m[r] = _number(rc, f"{path}: {label}, column {range_col!r}") * scale
+            shots[r] = _number(sc, f"{path}: {label}, column 'shots'", integer=True)
+            kind[r] = 2
+        for c, field in fields.items():
+            if cell[c]:
+                where = f"{path}: {label}, column {c!r}"
+                try:
+                    v = float(cell[c])
+                    validate_override(None, field, v, where)
+                except ValueError as e:
+                    msg = str(e) if isinstance(e, SceneError) else f"{where}: not a number"
+                    raise PlanError(msg) from None
+                overrides[field][r] = v
+        for c in labels:
+            lab = cell[c]
+            if not lab:
+                raise PlanError(f"{path}: {label}, column {c!r}: empty group label")
+            if known and lab not in [str(x) for x in known.get(c, [lab])]:
+                raise PlanError(
+                    f"{path}: {label}, column {c!r}: {lab!r} is not a {c} of the "
+                    f"calibration data (known: {', '.join(map(str, known[c]))})"
+                )
+            labels[c].append(lab)
+        names.append(cell.get("name") or f"{label}")
+    groups = {}
+    for c, labs in labels.items():
+        order = [str(x) for x in known[c]] if c in known else list(dict.fromkeys(labs))
+        gl = GroupLabels(order, {})
+        groups[c] = (np.array([order.index(x) for x in labs], np.int32), gl)
+    obs = Observations(
+        kind=kind,
+        max_range_m=np.where(kind == 0, 1.0, np.nan),
+        range_lo_m=nan.copy(),
+        range_hi_m=nan.copy(),
+        range_m=range_m,
+        shots=shots,
+        detections=np.where(kind == 2, 0.0, np.nan),
+        groups=groups,
+        overrides=overrides,
+        override_columns=fields,
+        path=str(path),
+        sha256=hashlib.sha256(raw).hexdigest(),
+    )
+    return Candidates(obs, tuple(names), tuple(lab for lab, _ in body))

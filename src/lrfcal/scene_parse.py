@@ -1,0 +1,268 @@
+"""Scene-file parsing: :func:`parse_scene` and the section parsers of the world.
+
+:func:`parse_scene` checks the top level, then runs one parser per table in order
+(``[transmitter]`` and ``[receiver]`` in :mod:`lrfcal.scene_instrument`; ``[target]``,
+``[atmosphere]``, ``[background]`` and ``[calibration]`` here). Each parser writes SI
+numbers into ``p`` and structure into ``cfg``; bounds, defaults and unit factors come
+from :mod:`lrfcal.schema`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax.numpy as jnp
+
+from lrfcal import schema
+from lrfcal.effects.atmosphere import condition_extinction_per_km
+from lrfcal.effects.refractive_index import air_refractive_index
+from lrfcal.precision import warn_if_float32
+from lrfcal.scene_check import NUMBER_TYPES, Checker, check_limit
+from lrfcal.scene_instrument import parse_receiver, parse_transmitter
+from lrfcal.scene_types import COMPOSITE_MEAN_COSINE, Scene, SceneConfig
+
+__all__ = [
+    "parse_scene",
+    "parse_target",
+    "parse_atmosphere",
+    "parse_background",
+    "parse_calibration",
+]
+
+_TG = "target"
+_AT = "atmosphere"
+_BG = "background"
+_WEATHER_KEYS = (
+    "temperature_C",
+    "pressure_kPa",
+    "relative_humidity",
+    "co2_ppm",
+    "refractive_index_model",
+)
+_SHAPE_FIELDS = {
+    "extended": (),
+    "circle": ("radius_m",),
+    "ellipse": ("semi_axes_m",),
+    "rectangle": ("width_m", "height_m"),
+}
+
+
+def parse_scene(doc: Mapping, path: str = "<memory>", source: str = "") -> Scene:
+    """Validate a parsed TOML document and build a :class:`Scene` (SI inside).
+
+    Raises:
+        SceneError: one line naming the file (``path``) and the offending key.
+    """
+    warn_if_float32()  # once per process, when JAX x64 is off (lrfcal.precision)
+    ck = Checker(path)
+    allowed = schema.section_keys("")
+    for k in doc:
+        if k not in allowed:
+            ck.fail(k, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+    name = doc.get("name", Path(path).stem)
+    if not isinstance(name, str):
+        ck.fail("name", "expected a string")
+    cfg: dict[str, Any] = {"radiometry": ck.choice(doc, "", "radiometry")}
+    p: dict[str, float] = {}
+    for parse in (
+        parse_transmitter,
+        parse_receiver,
+        parse_target,
+        parse_atmosphere,
+        parse_background,
+        parse_calibration,
+    ):
+        parse(ck, doc, p, cfg)
+    config = SceneConfig(name=name, source_path=str(path), **cfg)
+    return Scene({k: jnp.asarray(v) for k, v in p.items()}, config, source)
+
+
+def parse_target(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """``[target]``: shape and size (:func:`_shape`), reflectance, incidence
+    (:func:`_incidence`), solid fraction and the specular highlight."""
+    tg = ck.table(doc, _TG)
+    _shape(ck, tg, p, cfg)
+    p["reflectance"] = ck.num(tg, _TG, "reflectance", required=True)
+    _incidence(ck, tg, p, cfg)
+    tilt = ck.boolean(tg, _TG, "tilt_shrinks_target")
+    shape = cfg["shape"]
+    if cfg["jitter_mode"] == "random_offset" and not (
+        shape == "rectangle" or (shape == "circle" and not tilt)
+    ):
+        ck.fail(
+            "transmitter.pointing_jitter_mode",
+            '"random_offset" needs a rectangle, or a circle with tilt_shrinks_target = false',
+        )
+    sf = ck.num(tg, _TG, "solid_fraction")
+    if sf is not None:
+        p["solid_fraction"] = sf
+    specular = "specular" in tg
+    if specular:
+        spec = ck.table(tg, "target.specular")
+        p["specular_reflectance"] = ck.num(spec, "target.specular", "reflectance", required=True)
+        p["specular_exponent"] = ck.num(spec, "target.specular", "exponent", required=True)
+    cfg.update(tilt_shrinks_target=tilt, solid_fraction=sf is not None, specular=specular)
+
+
+def _shape(ck: Checker, tg: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """Shape, its size keys (only those of the shape) and the ellipse quadrature."""
+    shape = ck.choice(tg, _TG, "shape")
+    for s, fields in _SHAPE_FIELDS.items():
+        for f in fields:
+            if f in tg and s != shape:
+                ck.fail(f"target.{f}", f"does not apply to shape = {shape!r}")
+    if shape in ("circle", "rectangle"):
+        for f in _SHAPE_FIELDS[shape]:
+            p[f] = ck.num(tg, _TG, f, required=True)
+    elif shape == "ellipse":
+        ax = tg.get("semi_axes_m")
+        if ax is None:
+            ck.fail("target.semi_axes_m", "missing required key")
+        if (
+            not isinstance(ax, list)
+            or len(ax) != 2
+            or not all(isinstance(a, NUMBER_TYPES) and not isinstance(a, bool) for a in ax)
+            or not all(a > 0 and math.isfinite(a) for a in ax)
+        ):
+            ck.fail("target.semi_axes_m", f"expected two positive numbers [a, b], got {ax!r}")
+        for a in ax:
+            check_limit("target.semi_axes_m", float(a), ck.path)
+        p["semi_a_m"], p["semi_b_m"] = float(ax[0]), float(ax[1])
+    ellipse_method = ck.choice(tg, _TG, "ellipse_method")
+    # numpy's Gauss-Hermite weights turn NaN from ~400 nodes
+    ellipse_nodes = ck.integer(tg, _TG, "ellipse_nodes", " (round-off from 10)")
+    for k in ("ellipse_method", "ellipse_nodes"):
+        if k in tg and shape not in ("ellipse", "circle"):
+            ck.fail(f"target.{k}", f"does not apply to shape = {shape!r}")
+    cfg.update(shape=shape, ellipse_method=ellipse_method, ellipse_nodes=ellipse_nodes)
+
+
+def _incidence(ck: Checker, tg: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """At most one of incidence_deg, cos_incidence, incidence = "composite" -> cos_phi."""
+    inc_keys = [k for k in ("incidence_deg", "cos_incidence", "incidence") if k in tg]
+    if len(inc_keys) > 1:
+        ck.fail(
+            f"target.{inc_keys[1]}",
+            f"give one of incidence_deg, cos_incidence, incidence, got {' and '.join(inc_keys)}",
+        )
+    incidence = "angle"
+    if not inc_keys:
+        p["cos_phi"] = 1.0
+    elif inc_keys[0] == "incidence_deg":
+        p["cos_phi"] = ck.si(tg, _TG, "incidence_deg")
+    elif inc_keys[0] == "cos_incidence":
+        incidence = "cosine"
+        p["cos_phi"] = ck.num(tg, _TG, "cos_incidence")
+    else:
+        incidence = ck.choice(tg, _TG, "incidence")
+        p["cos_phi"] = COMPOSITE_MEAN_COSINE
+    cfg["incidence"] = incidence
+
+
+def parse_atmosphere(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """``[atmosphere]`` (optional: vacuum without it): exactly one of an extinction, a
+    visibility (with its model) or a Voxtel condition, then refraction (:func:`_refraction`)."""
+    cfg.update(atmosphere=None, visibility_model=None, condition=None)
+    cfg.update(refraction=False, refractive_index_model=None)
+    if _AT not in doc:
+        return
+    at = ck.table(doc, _AT)
+    keys = ("extinction_per_km", "visibility_km", "condition")
+    a_key = ck.exactly_one(at, _AT, keys, "extinction")
+    if a_key == "extinction_per_km":
+        cfg["atmosphere"] = "extinction"
+        p["extinction_per_m"] = ck.si(at, _AT, a_key, required=True)
+    elif a_key == "visibility_km":
+        cfg["atmosphere"] = "visibility"
+        p["visibility_m"] = ck.si(at, _AT, a_key, required=True)
+        cfg["visibility_model"] = ck.choice(at, _AT, "model")
+        if "wavelength_m" not in p:
+            ck.fail(
+                "transmitter.wavelength_nm",
+                "missing required key (visibility models are wavelength dependent)",
+            )
+    else:
+        cfg["atmosphere"] = "extinction"
+        if not isinstance(at["condition"], str):
+            ck.fail("atmosphere.condition", "expected a string")
+        try:
+            cfg["condition"], ext = condition_extinction_per_km(at["condition"])
+        except KeyError as e:
+            ck.fail("atmosphere.condition", str(e.args[0]))
+        p["extinction_per_m"] = schema.to_si("atmosphere.extinction_per_km", ext, math)
+    if "model" in at and a_key != "visibility_km":
+        ck.fail("atmosphere.model", "only applies with visibility_km")
+    _refraction(ck, at, p, cfg)
+
+
+def _refraction(ck: Checker, at: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """A refractive index, given or from the weather (Ciddor/Edlén), and the assumed one."""
+    n = ck.num(at, _AT, "refractive_index")
+    weather = [k for k in _WEATHER_KEYS if k in at]
+    if weather:
+        if n is not None:
+            ck.fail(
+                f"atmosphere.{weather[0]}",
+                "give either refractive_index or the weather (temperature_C, "
+                "pressure_kPa, relative_humidity), not both",
+            )
+        for k in _WEATHER_KEYS[:3]:
+            if k not in at:
+                ck.fail(f"atmosphere.{k}", f"missing required key (with {weather[0]})")
+        if "wavelength_m" not in p:
+            ck.fail("transmitter.wavelength_nm", "missing required key (n(λ) of air)")
+        model = ck.choice(at, _AT, "refractive_index_model")
+        t_c = ck.si(at, _AT, "temperature_C")
+        p_pa = ck.si(at, _AT, "pressure_kPa")
+        rh = ck.si(at, _AT, "relative_humidity")  # a fraction
+        co2 = ck.si(at, _AT, "co2_ppm")
+        n = float(air_refractive_index(p["wavelength_m"], t_c, p_pa, rh, co2, model=model))
+        cfg["refractive_index_model"] = model
+    elif "refractive_index_model" in at:
+        ck.fail("atmosphere.refractive_index_model", "needs temperature_C, pressure_kPa, ...")
+    if n is not None:
+        cfg["refraction"] = True
+        p["refractive_index"] = n
+        p["assumed_refractive_index"] = ck.num(at, _AT, "assumed_refractive_index")
+    elif "assumed_refractive_index" in at:
+        ck.fail("atmosphere.assumed_refractive_index", "needs atmosphere.refractive_index")
+
+
+def parse_background(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """``[background]`` (optional): the solar background, V(25)."""
+    cfg["background"] = _BG in doc
+    if not cfg["background"]:
+        return
+    bg = ck.table(doc, _BG)
+    if cfg["threshold"] == "min_signal":
+        ck.fail(
+            "background",
+            "a solar background raises the noise floor, so the receiver "
+            "needs nei_photons or nep_W (not a fixed minimum signal)",
+        )
+    if "wavelength_m" not in p:
+        ck.fail("transmitter.wavelength_nm", "missing required key (background photons)")
+    for key in ("spectral_irradiance_W_m2_nm", "filter_bandwidth_nm", "field_of_view_mrad"):
+        p[schema.field(f"background.{key}").si_key] = ck.si(bg, _BG, key, required=True)
+    p["bg_reflectance"] = ck.num(bg, _BG, "reflectance", required=True)
+    tint = ck.si(bg, _BG, "integration_time_ns")
+    if tint is None:
+        if "pulse_width_s" not in p:
+            ck.fail(
+                "background.integration_time_ns",
+                "missing (and no receiver.pulse_width_ns to default to)",
+            )
+        tint = p["pulse_width_s"]
+    p["bg_integration_s"] = tint
+    if cfg["threshold"] == "nep" and "pulse_width_s" not in p:
+        ck.fail("receiver.pulse_width_ns", "needed to turn NEP into photons for background")
+    p["bg_excess_noise"] = ck.num(bg, _BG, "excess_noise_factor")
+
+
+def parse_calibration(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> None:
+    """``[calibration]`` (optional): the operational coefficient C (default 1)."""
+    cal = ck.table(doc, "calibration", required=False)
+    p["C"] = ck.num(cal, "calibration", "operational_coefficient")
