@@ -53,9 +53,11 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 # Tests run under jax_numpy_dtype_promotion="strict", so that an accidental
 # float32/float64 or int/float mix in lrfcal's own JAX code fails loudly. The exception:
 # a test module that runs numpyro's samplers sets ``DTYPE_PROMOTION = "standard"`` at its
-# top (and a single test, ``@pytest.mark.standard_promotion``), because numpyro's NUTS
-# divides a float64 by an int64 while building its trees (numpyro/infer/hmc.py,
-# ``_nuts_next``: TypePromotionError under "strict"). The global default stays
+# top (and a single test, ``@pytest.mark.standard_promotion``; a shared fixture, a
+# ``with jax.numpy_dtype_promotion("standard")``), because numpyro mixes int64 and
+# float64 itself: its NUTS tree building (numpyro/infer/hmc.py, ``_nuts_next``) and its
+# TruncatedNormal log density (numpyro/distributions/truncated.py,
+# ``_log_diff_tail_probs``) raise TypePromotionError under "strict". The global default stays
 # "standard" so that session-wide fixtures (a shared posterior) can sample; each module
 # switches to its own mode before its own fixtures run (an autouse module fixture runs
 # first in its scope).
@@ -143,7 +145,8 @@ def ref_posterior(ref_scene):
     """Posterior of reference problem (a): C, rho and cos phi scalar, alpha per condition."""
     obs = lrfcal.load_observations(DATA / "ref_a_kruapech_visibility.csv")
     priors = load_priors(MODELS / "kruapech2010_priors.toml")
-    return lrfcal.calibrate(ref_scene, obs, priors, sampler="nuts", seed=0, **SMALL_NUTS)
+    with jax.numpy_dtype_promotion("standard"):  # numpyro samples (see above)
+        return lrfcal.calibrate(ref_scene, obs, priors, sampler="nuts", seed=0, **SMALL_NUTS)
 
 
 @pytest.fixture(scope="session")
