@@ -105,6 +105,30 @@ def test_pd_vs_scipy_norm_cdf():
     np.testing.assert_allclose(got, ref, rtol=1e-11)
 
 
+@pytest.mark.parametrize("fading", [None, "lognormal", "gamma"])
+def test_pd_float32_against_the_mpmath_reference(fading):
+    """The same P_d in float32, with and without fading, against the mpmath/scipy
+    reference. Bound, derived: |Δ log(S/S_th)| ≤ LOG_G_RTOL_F32·|log G| + |log S_tx/S_th|
+    rounding (a few eps32) and dP_d/d log ratio = N_f·ratio·φ(·) ≤ N_f·max(ratio)/√(2π),
+    so |ΔP_d| ≤ N_f·ratio/√(2π)·(LOG_G_RTOL_F32·|log G| + 1e-6) per range, plus the
+    float32 quadrature of the fading law (16 nodes, ≤ 1e-6)."""
+    from reference import LOG_G_RTOL_F32
+
+    ranges = np.array([500.0, 1500.0, 3000.0, 4000.0, 4134.0, 4500.0, 6000.0])
+    param = {"lognormal": 0.2, "gamma": 4}.get(fading, 0.0)
+    spec = faded(KRUAPECH, fading, param) if fading else KRUAPECH
+    got = np.asarray(pd_jit(spec.scene().astype(jnp.float32), jnp.asarray(ranges, jnp.float32)))
+    assert got.dtype == np.float32
+    nf = float(spec.scene().params["threshold_factor"])
+    ratios = np.array([mp_ratio(spec, r) for r in ranges])
+    ref = np.array([scipy_pd(nf, q, fading, param) for q in ratios])
+    with mp.workdps(DPS):
+        log_g = np.array([abs(float(mp_log_gain(spec, r))) for r in ranges])
+    bound = nf * np.maximum(ratios, 1.0) / math.sqrt(2 * math.pi)
+    bound = bound * (LOG_G_RTOL_F32 * log_g + 1e-6) + (1e-6 if fading else 0.0)
+    assert np.all(np.abs(got - ref) <= bound + 1e-7), np.abs(got - ref) / bound
+
+
 # --------------------------------------------------------------------------------------
 # Fading.
 # --------------------------------------------------------------------------------------

@@ -35,6 +35,10 @@ DECISIONS_DEFAULTS = {
 }
 
 _FIT = """
+def show(fig):  # the decision plots return Figures (pyplot ones or bare): show each once
+    display(fig)
+    plt.close(fig)
+
 from lrfcal.decisions.availability import availability, format_availability, plot_availability
 from lrfcal.decisions.climatology import load_climatology
 from lrfcal.decisions.compare import compare, plot_compare
@@ -57,25 +61,26 @@ print(f"  design value {float(one['design_value']):.4g}, met: {bool(one['met'])}
 print(f"  share of draws meeting the bound there: {float(one['fraction_meeting']):.3f}")
 print("  margin quantiles [m]:", np.round(one["margin_quantiles"].values, 1))
 print(f"  d(design)/d(required range) = {float(one['d_design_d_required']):.4g} per m")
-fig = plot_design(one); plt.show()"""
+show(plot_design(one))"""
 
 _TRADE = """two = design(post, scene, requirement,
              {trade_off_field: tuple(trade_off_bounds), design_field: tuple(design_bounds)},
              max_draws=max_draws, n_curve=9, visibility_km=visibility_km)
-fig = plot_design(two); plt.show()"""
+show(plot_design(two))"""
 
 _AVAIL = """clim = load_climatology(climatology_path)
 av = availability(post, clim, max_draws=max_draws, levels=(0.5, 0.9))
 print(format_availability(av))
-fig = plot_availability(av); plt.show()"""
+show(plot_availability(av))"""
 
 _PLAN = """ranked = plan(post, scene, candidates_path, target=plan_target,
               inner_draws=inner_draws, outer_draws=outer_draws, seed=seed)
 print(format_plan(ranked))
-fig = plot_plan(ranked); plt.show()"""
+show(plot_plan(ranked))"""
 
-_COMPARE = """flat_text = scene.source.replace('beam = "gaussian"', 'beam = "flat_top"')
-flat = lrfcal.parse_scene(flat_text, "kruapech2010 (flat-top beam)")
+_COMPARE = """import tomllib
+flat_text = scene.source.replace('beam = "gaussian"', 'beam = "flat_top"')
+flat = lrfcal.parse_scene(tomllib.loads(flat_text), "kruapech2010_flat_top.toml", flat_text)
 models = {
     "gaussian": post,
     "flat_top": lrfcal.calibrate(flat, obs, priors, **fit),
@@ -83,7 +88,7 @@ models = {
 }
 table = compare(models)
 display(table[["rank", "elpd", "se", "elpd_diff", "dse", "weight", "pareto_k_max", "model"]])
-fig = plot_compare(table, title="reference problem (a)"); plt.show()"""
+show(plot_compare(table, title="reference problem (a)"))"""
 
 
 def decisions(**params):
