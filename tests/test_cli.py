@@ -447,16 +447,18 @@ def test_sigint_to_the_console_script_during_calibration(tmp_path):
     out.write_bytes(b"old posterior")
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     argv = [exe, "calibrate", str(SCENE), str(REF_A), "--priors", str(PRIORS)]
-    argv += ["--chains", "1", "--warmup", "100000", "--draws", "10", "--out", str(out)]
+    # 5e5 warmup steps: ~20 s of sampling at the ~25 000 steps/s measured here,
+    # so the signal lands while the chains run, whatever the machine's load
+    argv += ["--chains", "1", "--warmup", "500000", "--draws", "10", "--out", str(out)]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     err = b""
-    deadline = time.time() + 120
+    deadline = time.time() + 300
     os.set_blocking(proc.stderr.fileno(), False)
-    while b"calibrating" not in err and time.time() < deadline and proc.poll() is None:
+    # wait for the sampling progress bar (compilation done, the chains running)
+    while b"chains x steps" not in err and time.time() < deadline and proc.poll() is None:
         err += proc.stderr.read() or b""
         time.sleep(0.2)
-    assert b"calibrating" in err, err
-    time.sleep(1.0)
+    assert b"chains x steps" in err, err
     proc.send_signal(signal.SIGINT)
     try:
         _, rest = proc.communicate(timeout=120)
