@@ -450,7 +450,17 @@ def test_sigint_to_the_console_script_during_calibration(tmp_path):
     # 5e5 warmup steps: ~20 s of sampling at the ~25 000 steps/s measured here,
     # so the signal lands while the chains run, whatever the machine's load
     argv += ["--chains", "1", "--warmup", "500000", "--draws", "10", "--out", str(out)]
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # A user's terminal delivers Ctrl-C with SIGINT at its default disposition. A test run
+    # started in the background of a non-interactive shell (`cmd &`, as a CI job may be)
+    # inherits SIGINT *ignored*, and Python then installs no KeyboardInterrupt handler:
+    # give the child the default disposition, as a terminal would.
+    proc = subprocess.Popen(
+        argv,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     err = b""
     deadline = time.time() + 300
     os.set_blocking(proc.stderr.fileno(), False)
