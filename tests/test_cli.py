@@ -452,15 +452,15 @@ def test_sigint_to_the_console_script_during_calibration(tmp_path):
     argv += ["--chains", "1", "--warmup", "500000", "--draws", "10", "--out", str(out)]
     # A user's terminal delivers Ctrl-C with SIGINT at its default disposition. A test run
     # started in the background of a non-interactive shell (`cmd &`, as a CI job may be)
-    # inherits SIGINT *ignored*, and Python then installs no KeyboardInterrupt handler:
-    # give the child the default disposition, as a terminal would.
-    proc = subprocess.Popen(
-        argv,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    # inherits SIGINT *ignored*, and an ignored disposition survives exec, so Python in
+    # the child would install no KeyboardInterrupt handler. A *handled* signal is reset
+    # to the default at exec: handle SIGINT here while the child starts (no preexec_fn,
+    # whose fork JAX warns about).
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    finally:
+        signal.signal(signal.SIGINT, old_int)
     err = b""
     deadline = time.time() + 300
     os.set_blocking(proc.stderr.fileno(), False)
