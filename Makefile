@@ -8,7 +8,13 @@ STAMP := $(VENV)/.installed
 PYTHON_BOOT := $(shell for p in python3.14 python3.13 python3.12 $$HOME/.pyenv/versions/3.1[2-9]*/bin/python3 /usr/bin/python3 python3; do \
 	if command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' >/dev/null 2>&1; then echo $$p; break; fi; done)
 
-.PHONY: demo test test-slow lint bench notebooks clean venv
+.PHONY: demo test test-slow check durations lint bench notebooks clean venv
+
+# pytest-xdist: one worker per core, at most 4 (each worker imports JAX and fits its own
+# session fixtures); `make test PYTEST_WORKERS=0` runs in this process. --dist loadgroup:
+# tests/conftest.py keeps each module on one worker (its fixtures compile once).
+PYTEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); echo $$(( n < 4 ? n : 4 )))
+XDIST := -n $(PYTEST_WORKERS) --dist loadgroup
 
 venv: $(STAMP)
 
@@ -23,14 +29,27 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/lrfcal demo
 
+# The fast suite (the README's test command); bash's `time` prints its wall time last.
 test: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/ruff format --check src tests benchmarks
-	$(PY) -m pytest -m "not slow"
+	time ( set -ex; \
+	  $(VENV)/bin/ruff check src tests benchmarks; \
+	  $(VENV)/bin/ruff format --check src tests benchmarks; \
+	  $(PY) -m pytest -m "not slow" $(XDIST) )
 
-# The long journeys, the 2000-example fuzz profile and the big SBC runs; CI runs them too.
+# The long journeys, the 2000-example fuzz profile, the big SBC runs, the whole benchmark
+# harness and the notebook executions; CI runs them too.
 test-slow: $(STAMP)
-	$(PY) -m pytest -m slow
+	time $(PY) -m pytest -m slow $(XDIST)
+
+# Everything CI runs (.ci/run): lint and the fast suite, the slow tests, the demo.
+check: $(STAMP)
+	$(MAKE) test
+	$(MAKE) test-slow
+	$(MAKE) demo
+
+# Rerun the fast suite and rewrite the slowest-15 table in docs/contributing.md.
+durations: $(STAMP)
+	$(PY) benchmarks/suite_durations.py -- -m "not slow" $(XDIST)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check --fix src tests benchmarks

@@ -77,6 +77,32 @@ def _test_dtype_promotion(request):
         yield
 
 
+# ------------------------------------------------------------ parallel runs (xdist)
+#: Session fixtures worth computing once per run: the modules using one share a worker.
+SHARED_SESSION_FIXTURES = ("ref_posterior", "ref_posterior_path")
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist turns the marks into its group names
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist with ``--dist loadgroup`` (``make test``): each test module runs
+    whole on one worker, so its module fixtures and module-level jits compile once, and
+    all modules that use the shared posterior go to one worker, so it is fitted once."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+
+    def module(item):
+        return item.nodeid.split("::", 1)[0]
+
+    shared = {
+        module(item)
+        for item in items
+        if set(SHARED_SESSION_FIXTURES) & set(getattr(item, "fixturenames", ()))
+    }
+    for item in items:
+        name = module(item)
+        item.add_marker(pytest.mark.xdist_group("ref_a" if name in shared else name))
+
+
 @pytest.fixture(scope="session")
 def models_dir():
     return MODELS
@@ -117,6 +143,26 @@ def bench_tiny(tmp_path_factory):
         env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"},
     )
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
+    return out
+
+
+#: The cheapest knob of the benchmark harness (seconds): the fast suite's check of the
+#: CSV schema; every knob runs in ``bench_tiny`` (slow).
+FAST_KNOB = "forward"
+
+
+@pytest.fixture(scope="session")
+def bench_fast_knob(tmp_path_factory):
+    """``lrfcal bench --tiny --knob forward`` in this process (through lrfcal.cli.main):
+    its folder, holding forward.csv and forward_pareto.png."""
+    from lrfcal.cli import main
+
+    out = tmp_path_factory.mktemp("bench_fast")
+    flags = os.environ.get("XLA_FLAGS")  # the bench sets host devices for its children
+    try:
+        assert main(["bench", "--tiny", "--knob", FAST_KNOB, "--out", str(out)]) == 0
+    finally:
+        os.environ["XLA_FLAGS"] = flags or ""
     return out
 
 

@@ -10,6 +10,7 @@ tests/effects/.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -370,3 +371,152 @@ K_MIN_POWER_W = 30e-9
 #: is <= |log x|·eps32; the sum adds ~10 eps32·|log G|. That bounds the error by
 #: ~3e-6·|log G|; 1e-5 leaves a 3x margin.
 LOG_G_RTOL_F32 = 1e-5
+
+
+# ======================================================================================
+# Random-offset pointing jitter: P_d = E_d[Φ(N_f(c·F(d) - 1))] over a Gaussian offset d
+# of σ per axis, c = S̄/(S_th·F̄); two references sharing no code with lrfcal's panels.
+# ======================================================================================
+def jitter_axis_fraction(half: float, w: float):
+    """x ↦ ½[erf(√2(h - x)/w) + erf(√2(h + x)/w)]: one axis of the erf product (SciPy)."""
+    from scipy import special
+
+    k = math.sqrt(2.0) / w
+    return lambda x: 0.5 * (special.erf(k * (half - x)) + special.erf(k * (half + x)))
+
+
+def jitter_disc_fraction(radius: float, w: float):
+    """ρ ↦ 1 - Q₁(2ρ/w, 2r/w): the beam offset by ρ on a disc, the non-central χ²(2)
+    CDF at (2r/w)² with non-centrality (2ρ/w)² (scipy.special.chndtr)."""
+    from scipy import special
+
+    return lambda rho: special.chndtr((2 * radius / w) ** 2, 2, (2 * np.asarray(rho) / w) ** 2)
+
+
+def jitter_mean_fraction(kind: str, size, w: float, sigma: float) -> float:
+    """F̄ = E_d[F(d)]: the beam widened to w_eff² = w² + 4σ² (a convolution of Gaussians).
+    size: (radius,) of a circle, (width, height) of a rectangle [m]."""
+    weff = math.sqrt(w**2 + 4 * sigma**2)
+    if kind == "circle":
+        return -math.expm1(-2 * size[0] ** 2 / weff**2)
+    return math.erf(math.sqrt(2) * size[0] / 2 / weff) * math.erf(math.sqrt(2) * size[1] / 2 / weff)
+
+
+@functools.lru_cache(maxsize=64)
+def jitter_pd_quad(kind: str, size, w: float, sigma: float, c: float, nf: float) -> float:
+    """P_d by scipy.integrate.quad (epsabs 1e-13) over [0, 9σ] per axis (the Gaussian
+    mass beyond is 2e-19), with break points where c·F = 1 + k/N_f (k = 0, ±1, ±2, ±3,
+    ±6) and c·F = 0.1, 0.01 (brentq on the monotone F): the per-offset P_d steps over a
+    width 1/N_f in c·F, and F falls to 0 in the beam's edge beyond the target. Circle:
+    the Rayleigh radius; rectangle: the inner (y) integral nested in the outer (x) one."""
+    from scipy import integrate, optimize, special
+
+    levels = [1 + k / nf for k in (-6, -3, -2, -1, 0, 1, 2, 3, 6)] + [0.1, 0.01]
+    hi = 9 * sigma
+
+    def quad(g, f, scale):
+        """∫₀^hi g, broken where scale·f (decreasing) crosses a level."""
+        f0, f1 = scale * f(0.0), scale * f(hi)
+        pts = [
+            optimize.brentq(lambda x, v=v: scale * f(x) - v, 0.0, hi, xtol=1e-15)
+            for v in levels
+            if f0 > v > f1
+        ]
+        return integrate.quad(
+            g, 0.0, hi, points=sorted(pts) or None, epsabs=1e-13, epsrel=1e-12, limit=400
+        )[0]
+
+    def pd(ratio):
+        return special.ndtr(nf * (ratio - 1.0))
+
+    if kind == "circle":
+        f = jitter_disc_fraction(size[0], w)
+
+        def rayleigh(rho):
+            return rho / sigma**2 * math.exp(-0.5 * (rho / sigma) ** 2)
+
+        return quad(lambda rho: rayleigh(rho) * pd(c * f(rho)), f, c)
+    fx, fy = (jitter_axis_fraction(h / 2, w) for h in size)
+
+    def gauss(d):  # one axis, both signs
+        return 2 * math.exp(-0.5 * (d / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
+
+    def inner(dx):
+        cx = c * fx(dx)
+        return quad(lambda dy: gauss(dy) * pd(cx * fy(dy)), fy, cx)
+
+    return quad(lambda dx: gauss(dx) * inner(dx), fx, c * fy(0.0))
+
+
+def jitter_pd_monte_carlo(
+    kind: str, size, w: float, sigma: float, c: float, nfs, n: int, seed: int
+):
+    """P_d at each N_f of ``nfs`` by Monte Carlo over n Gaussian offsets (NumPy, seeded),
+    with the exactly known mean F̄ as a control variate (Y - β(F - F̄), β fitted: 2.5-4x
+    less variance than the plain mean). Returns (estimates, standard errors). The disc
+    fraction is a cubic spline through 4001 chndtr values over [0, max ρ] (spacing h;
+    error ~(h/w)⁴: < 1e-10 at h ≤ w/100, which the caller checks)."""
+    from scipy import interpolate, special
+
+    d = np.random.default_rng(seed).standard_normal((2, n)) * sigma
+    if kind == "circle":
+        rho = np.hypot(d[0], d[1])
+        grid = np.linspace(0.0, rho.max(), 4001)
+        frac = interpolate.CubicSpline(grid, jitter_disc_fraction(size[0], w)(grid))(rho)
+    else:
+        fx, fy = (jitter_axis_fraction(h / 2, w) for h in size)
+        frac = fx(d[0]) * fy(d[1])
+    fc = frac - jitter_mean_fraction(kind, size, w, sigma)
+    est, err = [], []
+    for nf in nfs:
+        y = special.ndtr(nf * (c * frac - 1.0))
+        beta = np.dot(y - y.mean(), fc) / np.dot(fc, fc)
+        ycv = y - beta * fc
+        est.append(ycv.mean())
+        err.append(ycv.std() / math.sqrt(n))
+    return np.asarray(est), np.asarray(err)
+
+
+def jitter_scene(spec: Spec, nodes: int | None = None) -> Scene:
+    """``spec`` with ``pointing_jitter_mode = "random_offset"`` (and ``nodes`` per panel)."""
+    doc = spec.doc()
+    doc["transmitter"]["pointing_jitter_mode"] = "random_offset"
+    if nodes is not None:
+        doc["transmitter"]["pointing_jitter_nodes"] = nodes
+    return lrfcal.parse_scene(doc, path="test")
+
+
+def jitter_problem(spec: Spec, r: float):
+    """(kind, size, w, σ, c) of ``spec`` at range r for jitter_pd_quad / _monte_carlo:
+    w = θR, σ = σ_p·R, c = S̄/(S_th·F̄) from the mpmath link (mp_log_gain with the
+    widened-beam F̄, less log F̄ and log(S_th/S_tx)). No waist, no fading."""
+    assert spec.waist_mm is None and spec.fading is None and spec.beam == "gaussian"
+    a, b, kind = half_axes(spec, float)
+    size = (a,) if kind == "disc" else (2 * a, 2 * b)
+    kind = "circle" if kind == "disc" else kind
+    with mp_precision():
+        log_c = mp_log_gain(spec, r) - mp.log(mp_fraction(spec, r)) - mp_log_required(spec)
+    w, sigma = spec.theta_mrad * 1e-3 * r, spec.jitter_mrad * 1e-3 * r
+    return kind, size, w, sigma, float(mp.exp(log_c))
+
+
+#: The random-offset jitter cases at N_f ≤ 6 (tests/effects/test_jitter.py,
+#: test_hard_cases.py): (spec, R [m]) at a P_d where the per-offset P_d's step lies in
+#: the beam's edge. N_f is set per test from JITTER_NFS.
+JITTER_CASES = {
+    "circle": (
+        Spec(shape="circle", size=(1.0,), cos_phi=1.0, theta_mrad=0.5, jitter_mrad=0.5),
+        4000.0,
+    ),
+    "rectangle": (
+        Spec(shape="rectangle", size=(6.0, 2.5), cos_phi=1.0, theta_mrad=0.2, jitter_mrad=0.3),
+        5000.0,
+    ),
+}
+JITTER_NFS = (3.0, 4.0, 5.0, 6.0, 6.5, 8.0, 12.0)
+#: The documented node tolerance of the random-offset P_d (effects/jitter.py, README),
+#: absolute, by pointing_jitter_nodes: measured worst 1.1e-6 and 4.6e-8 over σ = 0.1θ to
+#: 25θ, N_f = 3 ... 12, against jitter_pd_quad. float32 adds JITTER_PD_ATOL_F32: the
+#: ratio c·F carries ~10 eps32 relative, times N_f·φ·c·F ≤ 7, ~1e-5 (measured ≤ 7.8e-6).
+JITTER_PD_ATOL = {16: 2e-6, 32: 1e-7}
+JITTER_PD_ATOL_F32 = 1e-4

@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import DATA, MODELS, ROOT
+from conftest import DATA, FAST_KNOB, MODELS, ROOT
 
 #: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
 DTYPE_PROMOTION = "standard"
@@ -106,6 +106,35 @@ def test_bench_cli_without_benchmarks_folder(tmp_path, monkeypatch, capsys):
     assert err.count("\n") == 0 and "benchmarks/" in err
 
 
+def _check_knob_output(folder, knob):
+    """<knob>.csv has exactly the schema's columns, at most one default per series,
+    positive times and non-negative errors, and its figure was drawn."""
+    path = folder / f"{knob}.csv"
+    with open(path, newline="") as f:
+        assert tuple(next(csv.reader(f))) == COLUMNS, knob
+    rows = read_rows(path)
+    assert rows and all(r["knob"] == knob for r in rows)
+    for r in rows:
+        assert r["seconds_per_item"] > 0 and r["items"] >= 1, (knob, r["setting"])
+        assert math.isnan(r["error"]) or r["error"] >= 0, (knob, r["setting"])
+        assert r["item"] and r["error_metric"] and r["reference"], (knob, r["setting"])
+    for s in {r["series"] for r in rows}:
+        assert sum(r["default"] for r in rows if r["series"] == s) <= 1, (knob, s)
+    assert any(r["default"] for r in rows), knob
+    assert (folder / f"{knob}_pareto.png").stat().st_size > 1000
+
+
+def test_one_tiny_knob_writes_the_schema(bench_fast_knob):
+    """The cheapest knob through ``lrfcal bench --tiny --knob``: its CSV and figure (the
+    fast suite's check; every knob is checked by the slow test below)."""
+    _check_knob_output(bench_fast_knob, FAST_KNOB)
+    assert sorted(p.name for p in bench_fast_knob.iterdir()) == [
+        f"{FAST_KNOB}.csv",
+        f"{FAST_KNOB}_pareto.png",
+    ]
+
+
+@pytest.mark.slow  # the whole harness in a fresh process: minutes
 def test_tiny_run_writes_every_knob_in_the_schema(bench_tiny):
     """Every knob module wrote <knob>.csv with exactly the schema's columns, at most one
     default per series, positive times and non-negative errors, and its figure."""
@@ -121,21 +150,10 @@ def test_tiny_run_writes_every_knob_in_the_schema(bench_tiny):
         "forecast_scale",
     } <= knobs
     for knob in knobs:
-        path = bench_tiny / f"{knob}.csv"
-        with open(path, newline="") as f:
-            assert tuple(next(csv.reader(f))) == COLUMNS, knob
-        rows = read_rows(path)
-        assert rows and all(r["knob"] == knob for r in rows)
-        for r in rows:
-            assert r["seconds_per_item"] > 0 and r["items"] >= 1, (knob, r["setting"])
-            assert math.isnan(r["error"]) or r["error"] >= 0, (knob, r["setting"])
-            assert r["item"] and r["error_metric"] and r["reference"], (knob, r["setting"])
-        for s in {r["series"] for r in rows}:
-            assert sum(r["default"] for r in rows if r["series"] == s) <= 1, (knob, s)
-        assert any(r["default"] for r in rows), knob
-        assert (bench_tiny / f"{knob}_pareto.png").stat().st_size > 1000
+        _check_knob_output(bench_tiny, knob)
 
 
+@pytest.mark.slow  # reads the whole harness's run (bench_tiny)
 def test_pareto_figure_axes_say_what_they_show(bench_tiny):
     """The figure's axes are the CSV's seconds_per_item (of its item) and error_metric,
     both log scale, and the default setting is marked."""
@@ -154,3 +172,37 @@ def test_pareto_figure_axes_say_what_they_show(bench_tiny):
     assert ax.get_xscale() == ax.get_yscale() == "log"
     assert "default setting" in [t.get_text() for t in ax.get_legend().get_texts()]
     plt.close(fig)
+
+
+def test_suite_durations_rewrites_the_table_between_its_markers(tmp_path):
+    """benchmarks/suite_durations.py on a saved pytest output: the slowest rows, sorted,
+    replace only the text between the markers; a page without them is one error line."""
+    from benchmarks import suite_durations as sd
+
+    out = tmp_path / "run.txt"
+    out.write_text(
+        " 13:00:00 up 1 min,  0 users,  load average: 0.50, 0.40, 0.30\n"
+        "============================= slowest 15 durations =============================\n"
+        "3.10s call     tests/test_a.py::test_x[1]\n"
+        "12.00s setup    tests/test_b.py::test_y\n"
+        "(2 durations < 0.005s hidden.)\n"
+        "======================= 2 passed, 1 deselected in 20.00s =======================\n"
+        "real\t1m5.500s\n"
+    )
+    page = tmp_path / "page.md"
+    page.write_text(f"# top\n{sd.START}\nold\n{sd.END}\ntail\n")
+    assert sd.main(["--from", str(out), "--page", str(page)]) == 0
+    text = page.read_text()
+    assert text.startswith(f"# top\n{sd.START}\n") and text.endswith(f"{sd.END}\ntail\n")
+    assert "old" not in text and "wall time 66 s" in text and "load average 0.50 0.40 0.30" in text
+    assert "2 passed, 1 deselected in 20.00s" in text
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "`" in line]
+    assert rows == [
+        "| 12.0 | setup | `tests/test_b.py::test_y` |",
+        "| 3.1 | call | `tests/test_a.py::test_x[1]` |",
+    ]
+    bare = tmp_path / "bare.md"
+    bare.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="markers"):
+        sd.main(["--from", str(out), "--page", str(bare)])
+    assert bare.read_text() == "no markers\n"

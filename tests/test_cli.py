@@ -432,6 +432,7 @@ def test_ctrl_c_or_sigterm_while_writing_exits_cleanly(capsys, tmp_path, monkeyp
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim.csv"]  # no temp file left
 
 
+@pytest.mark.slow  # a fresh process compiling NUTS before the signal (~50 s)
 def test_sigint_to_the_console_script_during_calibration(tmp_path):
     """The real ``lrfcal`` process: SIGINT once sampling has started."""
     import os

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from conftest import DATA, MODELS
 
-import lrfcal
 from lrfcal.cli import main
 from lrfcal.demo import demo_forecast, print_scenes, table1
 
@@ -46,13 +45,9 @@ def test_scene_reports_include_the_hard_threshold_scene(capsys):
     assert out.count("R at P_d = 0.9") >= 5  # every bundled scene, with or without N_f
 
 
-def test_demo_forecast_writes_the_figure(tmp_path, capsys):
-    scene = lrfcal.load_scene(MODELS / "kruapech2010.toml")
-    obs = lrfcal.load_observations(DATA / "ref_a_kruapech_visibility.csv")
-    priors = lrfcal.load_priors(MODELS / "kruapech2010_priors.toml")
-    nuts = {"chains": 1, "draws": 150, "warmup": 150, "progress": False, "init_at_map": False}
-    post = lrfcal.calibrate(scene, obs, priors, prior_draws=100, **nuts)
-    demo_forecast(post, scene, tmp_path)
+def test_demo_forecast_writes_the_figure(tmp_path, capsys, ref_posterior, ref_scene):
+    """On the session's posterior of reference problem (a), the demo's own problem."""
+    demo_forecast(ref_posterior, ref_scene, tmp_path)
     out = capsys.readouterr().out
     assert "Forecast from the reference posterior" in out and "R_max quantiles" in out
     assert (tmp_path / "forecast_visibility.png").stat().st_size > 0

@@ -23,8 +23,15 @@ import numpy as np
 import pytest
 from reference import (
     DPS,
+    JITTER_CASES,
+    JITTER_NFS,
+    JITTER_PD_ATOL,
+    JITTER_PD_ATOL_F32,
     LOG_G_RTOL_F32,
     jit,
+    jitter_pd_quad,
+    jitter_problem,
+    jitter_scene,
     kind_spec,
     log_fraction_jit,
     log_gain_jit,
@@ -413,3 +420,59 @@ def test_jitter_much_larger_than_the_beam(dtype):
         return lrfcal.detection_probability(lrfcal.scene.Scene(prm, s.config, s.source), 1e3)
 
     assert math.isfinite(float(jax.grad(f)(jnp.asarray(10e-3, dtype))))
+
+
+#: P_d at an array of N_f (it broadcasts like any parameter), and its gradient in
+#: (σ_jitter [mrad], N_f) at one N_f: one compile per scene structure and dtype.
+jitter_pd_nf_jit = jit(
+    lambda s, nf, r: lrfcal.detection_probability(
+        lrfcal.with_params(s, **{"receiver.threshold_factor": nf}), r
+    )
+)
+
+
+def _jitter_pd(s, v, nf, r):
+    keys = {"transmitter.pointing_jitter_mrad": v, "receiver.threshold_factor": nf}
+    return lrfcal.detection_probability(lrfcal.with_params(s, **keys), r)
+
+
+jitter_pd_grad_jit = jit(jax.grad(_jitter_pd, argnums=(1, 2)))
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", ["circle", "rectangle"])
+def test_jitter_random_offset_at_low_threshold_factor(dtype, shape):
+    """Random-offset jitter at N_f = 3 ... 12: at N_f ≤ 6 the per-offset P_d
+    Φ(N_f(cF - 1)) is still Φ(-N_f) ≥ 1e-9 where the beam leaves the target, so the
+    detection step runs out into the beam's edge (F → 0). P_d with 16 nodes vs scipy's
+    adaptive quad with the step as break points (reference.jitter_pd_quad): float64
+    JITTER_PD_ATOL[16], float32 + JITTER_PD_ATOL_F32; dP_d/dσ and dP_d/dN_f at N_f = 3
+    and 6 with 32 nodes (the rule's gradient, its panel edges held, is at 1e-10 there;
+    1e-5 at 16) vs central differences (float64, 1e-6 relative) or the float64
+    gradient (float32, GRAD_RTOL_F32)."""
+    spec, r = JITTER_CASES[shape]
+    kind, size, w, sig, c = jitter_problem(spec, r)
+    ref = np.asarray([jitter_pd_quad(kind, size, w, sig, c, nf) for nf in JITTER_NFS])
+    s64 = jitter_scene(spec)
+    s = as_dtype(s64, dtype)
+    got = jitter_pd_nf_jit(s, jnp.asarray(JITTER_NFS, dtype), jnp.asarray(r, dtype))
+    assert got.dtype == dtype
+    got = np.asarray(got, np.float64)
+    tol = JITTER_PD_ATOL[16] + (JITTER_PD_ATOL_F32 if dtype == jnp.float32 else 0.0)
+    np.testing.assert_array_less(np.abs(got - ref), tol)
+    v0 = spec.jitter_mrad
+    s64 = jitter_scene(spec, 32)
+    s = as_dtype(s64, dtype)
+    for nf in (3.0, 6.0):
+        args = [jnp.asarray(x, dtype) for x in (v0, nf, r)]
+        g = np.asarray(jitter_pd_grad_jit(s, *args), np.float64)
+        assert np.all(np.isfinite(g))
+        if dtype == jnp.float64:
+            f = jit(_jitter_pd)
+            h_v, h_n = 1e-6 * v0, 1e-6 * nf
+            fd_v = (float(f(s64, v0 + h_v, nf, r)) - float(f(s64, v0 - h_v, nf, r))) / (2 * h_v)
+            fd_n = (float(f(s64, v0, nf + h_n, r)) - float(f(s64, v0, nf - h_n, r))) / (2 * h_n)
+            np.testing.assert_allclose(g, [fd_v, fd_n], rtol=1e-6)
+        else:
+            g64 = np.asarray(jitter_pd_grad_jit(s64, v0, nf, r))
+            np.testing.assert_allclose(g, g64, rtol=GRAD_RTOL_F32)

@@ -374,6 +374,7 @@ def test_report_on_a_trials_journey(journeys, capsys):
 
 
 # --------------------------------------------------------------------------- console script
+@pytest.mark.slow  # three fresh processes, each importing JAX and compiling (~50 s)
 def test_console_script_first_journey(tmp_path):
     """The README's first journey with the installed ``lrfcal`` script (MAP for speed)."""
     exe = shutil.which("lrfcal", path=str(Path(sys.executable).parent))

@@ -434,7 +434,7 @@ def test_pruning_weather_refractive_index():
     weather["atmosphere"].update(temperature_C=20.0, pressure_kPa=101.325, relative_humidity=0.5)
     const = dict(base, atmosphere=dict(base["atmosphere"], refractive_index=1.000268148))
     s_none, s_w, s_c = (lrfcal.parse_scene(d) for d in (base, weather, const))
-    assert "refractive_index(ciddor)" in s_w.effects and "refractive_index" in s_c.effects
+    assert "refractive_index(ciddor,group)" in s_w.effects and "refractive_index" in s_c.effects
     assert not any(e.startswith("refractive_index") for e in s_none.effects)
     assert _leaves(s_w) == _leaves(s_c) == _leaves(s_none) + 2
     assert _gain_eqns(s_w) == _gain_eqns(s_none)

@@ -7,7 +7,7 @@ import re
 
 import nbformat
 import pytest
-from conftest import DATA, MODELS, ROOT
+from conftest import ROOT
 
 from lrfcal import notebooks
 from lrfcal.report import REPORT_SECTIONS, ReportError, execute_notebook
@@ -40,6 +40,7 @@ def _no_errors(nb):
             assert out.get("output_type") != "error", f"cell {i}: {out.get('evalue')}"
 
 
+@pytest.mark.slow  # a kernel and the whole notebook: tens of seconds
 def test_voxtel2018_notebook_executes():
     nb = notebooks.voxtel2018(n_points=30)
     _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
@@ -47,6 +48,7 @@ def test_voxtel2018_notebook_executes():
     assert images >= 3  # Fig. 3, Fig. 4, and Figs. 6+7 side by side
 
 
+@pytest.mark.slow  # a kernel, a NUTS run and the whole notebook
 def test_kruapech2010_notebook_executes():
     nb = notebooks.kruapech2010(chains=1, warmup=100, draws=100)
     _no_errors(execute_notebook(nb, timeout=TIME_LIMIT, cwd=str(ROOT)))
@@ -54,6 +56,7 @@ def test_kruapech2010_notebook_executes():
     assert "1.2142e-05" in text  # Table 1, first P_detector value, to K's 4 figures
 
 
+@pytest.mark.slow  # the whole benchmark harness (bench_tiny) and a kernel
 def test_accuracy_vs_time_notebook_plots_the_bench_columns(bench_tiny):
     """On the real CSVs of a benchmark run: one figure per knob, whose axes are the
     CSV's seconds_per_item (of its item) and its error_metric, read by name."""
@@ -81,26 +84,13 @@ def test_accuracy_vs_time_notebook_plots_the_bench_columns(bench_tiny):
     assert images == len(files)
 
 
-@pytest.fixture(scope="module")
-def small_posterior(tmp_path_factory):
-    import lrfcal
-
-    scene = lrfcal.load_scene(MODELS / "kruapech2010.toml")
-    obs = lrfcal.load_observations(DATA / "ref_a_kruapech_visibility.csv")
-    pri = lrfcal.load_priors(MODELS / "kruapech2010_priors.toml")
-    dt = lrfcal.calibrate(
-        scene, obs, pri, chains=2, warmup=100, draws=100, progress=False, prior_draws=200
-    )
-    path = tmp_path_factory.mktemp("post") / "post.nc"
-    lrfcal.write_posterior(dt, path)
-    return path
-
-
-def test_report_cli_writes_self_contained_html(small_posterior, tmp_path, capsys):
+@pytest.mark.slow  # a kernel running the whole report
+def test_report_cli_writes_self_contained_html(ref_posterior_path, tmp_path, capsys):
+    """On the session's posterior of reference problem (a) (tests/conftest.py)."""
     from lrfcal.cli import main
 
     out = tmp_path / "report.html"
-    assert main(["report", str(small_posterior), "--out", str(out)]) == 0
+    assert main(["report", str(ref_posterior_path), "--out", str(out)]) == 0
     html = out.read_text()
     for heading in REPORT_SECTIONS:
         assert heading in html, heading

@@ -671,6 +671,7 @@ def test_absent_effects_in_a_shaped_scene(write):
     """The same holds with a beam/target model present (a flat-top rectangle)."""
     shaped = {"transmitter.beam": "flat_top", "target.shape": "rectangle"}
     shaped |= {"target.width_m": 2.3, "target.height_m": 2.3}
+    shaped |= {"transmitter.flat_top_overlap": "exact"}
     full = load_scene(write({**shaped, **SPECULAR}))
     bare = load_scene(write({**shaped, "atmosphere": DELETE}))
     (jf, pf), (jb, pb) = traced(full), traced(bare)
@@ -680,3 +681,103 @@ def test_absent_effects_in_a_shaped_scene(write):
     for absent in ("phong_highlight", "atmosphere:extinction"):
         assert absent in full.effects and absent not in bare.effects
     assert not {"beam_waist", "pointing_jitter", "solar_background"} & set(full.effects)
+
+
+# --------------------------------------------------------------------------------------
+# random_offset jitter on an untilted circle; the flat-top overlap notice.
+# --------------------------------------------------------------------------------------
+RANDOM_OFFSET_CIRCLE = {
+    "transmitter.pointing_jitter_mrad": 0.1,
+    "transmitter.pointing_jitter_mode": "random_offset",
+    "receiver.threshold_factor": 8,
+    "target.shape": "circle",
+    "target.radius_m": 1.0,
+    "target.incidence_deg": DELETE,
+}
+
+
+@pytest.mark.parametrize(
+    "incidence", [{}, {"target.incidence_deg": 0}, {"target.cos_incidence": 1.0}]
+)
+def test_random_offset_accepts_an_untilted_circle(incidence):
+    """At normal incidence the tilt cannot shrink the circle, so random_offset needs no
+    tilt_shrinks_target = false: the scene is the one written with it."""
+    s = parse_scene(mutate({**RANDOM_OFFSET_CIRCLE, **incidence}))
+    told = parse_scene(
+        mutate({**RANDOM_OFFSET_CIRCLE, **incidence, "target.tilt_shrinks_target": False})
+    )
+    assert "pointing_jitter:random_offset(16 nodes)" in s.effects
+    assert "tilt_foreshortening" not in s.effects
+    assert s.config == told.config and type(s.target) is type(told.target)
+    assert {k: float(v) for k, v in s.params.items()} == {
+        k: float(v) for k, v in told.params.items()
+    }
+
+
+@pytest.mark.parametrize(
+    "tilt", [{"target.incidence_deg": 10}, {"target.tilt_shrinks_target": True}]
+)
+def test_random_offset_still_refuses_a_tilted_circle(tilt):
+    """A tilted circle is an ellipse (not supported by random_offset); an explicit
+    tilt_shrinks_target = true asks for foreshortening a later cos φ would need."""
+    with pytest.raises(SceneError, match="pointing_jitter_mode") as ei:
+        parse_scene(mutate({**RANDOM_OFFSET_CIRCLE, **tilt}))
+    assert "untilted circle" in str(ei.value)
+
+
+FLAT_TOP_RECT = {
+    "transmitter.beam": "flat_top",
+    "target.shape": "rectangle",
+    "target.width_m": 2.3,
+    "target.height_m": 2.3,
+}
+
+
+def test_flat_top_default_overlap_is_announced_once(write):
+    """A flat-top scene whose overlap form matters (rectangle, ellipse, tilted circle)
+    and that does not name flat_top_overlap says which form it uses and how to choose
+    the other: one notice per load, and under Python's default filter (what a script
+    or the CLI gets) once per scene file however often it is loaded."""
+    import warnings
+
+    path = write(FLAT_TOP_RECT)
+    with pytest.warns(lrfcal.FlatTopOverlapWarning) as rec:
+        s = load_scene(path)
+    assert s.config.flat_top_overlap == "exact" and len(rec) == 1
+    msg = str(rec[0].message)
+    assert str(path) in msg and '"exact"' in msg and 'flat_top_overlap = "capped"' in msg
+    assert "\n" not in msg
+    other = write(FLAT_TOP_RECT)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("default", lrfcal.FlatTopOverlapWarning)
+        for p in (path, path, other, other, path):
+            load_scene(p)
+    assert [str(w.message).split(":")[0] for w in seen] == [str(path), str(other)]
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"transmitter.flat_top_overlap": "exact"},
+        {"transmitter.flat_top_overlap": "capped"},
+        {"transmitter.flat_top_cap": False},  # K(12): the capped form, as before
+        {"target.shape": "extended", "target.width_m": DELETE, "target.height_m": DELETE},
+        {"target.shape": "circle", "target.radius_m": 1.0, "target.tilt_shrinks_target": False}
+        | {"target.width_m": DELETE, "target.height_m": DELETE},  # both forms agree
+    ],
+)
+def test_flat_top_overlap_named_or_immaterial_is_quiet(changes):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", lrfcal.FlatTopOverlapWarning)
+        parse_scene(mutate({**FLAT_TOP_RECT, **changes}))
+
+
+def test_bundled_scenes_load_quietly():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", lrfcal.FlatTopOverlapWarning)
+        for path in BUNDLED:
+            load_scene(path)

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lrfcal import schema
 from lrfcal.data_header import (
     GROUP_COLUMNS,
     HASH_RULE,
@@ -177,6 +178,12 @@ def _row_kind(hd: Header, cell: dict[str, str], out: dict, r: int, where: str) -
         if v <= 0:
             raise ObservationError(
                 f"{where}, column {col!r}: range must be positive, got {cell[col]}"
+            )
+        if v * factor not in schema.RANGE_BOUNDS:
+            raise ObservationError(
+                f"{where}, column {col!r}: range {cell[col]} is outside "
+                f"{schema.RANGE_BOUNDS.text()} m (every length is bounded at "
+                f"{schema.MAX_LENGTH_M:g} m, where float64 physics stops being finite)"
             )
         out[RANGE_TARGET[base]][r] = v * factor
         kinds.add(RANGE_COLUMNS[base])

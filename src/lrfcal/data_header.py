@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 from lrfcal import schema
+from lrfcal.errors import LrfcalError
 from lrfcal.scene import SceneError, resolve_field
 
 __all__ = [
@@ -50,7 +51,7 @@ HASH_RULE = (
 )
 
 
-class ObservationError(ValueError):
+class ObservationError(LrfcalError, ValueError):
     """Bad observation input; the message names the file, row and column."""
 
 

@@ -128,7 +128,11 @@ def _jittered_probability(scene: Scene, r):
     frac, prob = offset_fraction_nodes(scene, r, w2, c)
     tiny = jnp.finfo(frac.dtype).tiny
     ratio = jnp.maximum(frac * c[..., None], tiny)
-    pd_nodes = detection_probability_at_ratio(scene, ratio)
+    # the parameters (N_f, fading) broadcast against the node axis too
+    at_nodes = Scene(
+        {k: jnp.expand_dims(v, -1) for k, v in scene.params.items()}, scene.config, scene.source
+    )
+    pd_nodes = detection_probability_at_ratio(at_nodes, ratio)
     pd_lost = detection_probability_at_ratio(scene, jnp.zeros_like(ratio[..., 0]))
     mass = jnp.sum(prob, axis=-1)
     return jnp.clip(jnp.sum(prob * pd_nodes, axis=-1) + (1.0 - mass) * pd_lost, 0.0, 1.0)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from lrfcal._io import atomic_write
+from lrfcal._io import atomic_netcdf
 from lrfcal.errors import ForecastError
 from lrfcal.schema import RANGE_UNITS
 
@@ -188,8 +188,9 @@ def write_forecast(ds: xr.Dataset, path) -> Path:
     if suffix == ".csv":
         from lrfcal.simulate import write_csv_atomic
 
-        prov = ("scene_name", "scene_sha256", "posterior_path")  # set by lrfcal forecast
+        # set by lrfcal forecast
+        prov = ("scene_name", "scene_sha256", "posterior_path", "posterior_gate")
         note = "; ".join(f"{k} = {ds.attrs[k]}" for k in prov if k in ds.attrs)
         write_csv_atomic(forecast_table(ds), path, f"lrfcal forecast: {note}" if note else "")
         return path
-    return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))
+    return atomic_netcdf(path, ds)  # built in memory: a full disk is one error

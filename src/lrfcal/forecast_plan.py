@@ -17,11 +17,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from lrfcal import schema
 from lrfcal.effects.beam import GaussianBeam
 from lrfcal.effects.target import EllipseTarget
 from lrfcal.errors import ForecastError
 from lrfcal.parameters import PHYSICAL_PARAMETERS
-from lrfcal.rmax import DEFAULT_NEWTON_STEPS
+from lrfcal.rmax import DEFAULT_NEWTON_STEPS, MAX_NEWTON_STEPS
 from lrfcal.scene import Scene, SceneError, parse_scene, resolve_field, validate_override
 from lrfcal.scene import with_params as _with_params
 
@@ -109,11 +110,16 @@ def posterior_draws(
         dim = dims[0]
         labels = [str(x) for x in da.coords[dim].values]
         if dim not in group:
+            # α is also replaced by an extinction or visibility override (skip)
+            atm = name == "alpha_per_km"
             raise ForecastError(
                 f"{name} is per {dim} ({', '.join(labels)}): choose one with "
                 f"group {dim}=<label>"
                 + (" or new" if priors.get(name, {}).get("pool") else "")
-                + f" (command line: --group {dim}=<label>)"
+                + (", or set visibility_km=V or extinction_per_km=X" if atm else "")
+                + f" (command line: --group {dim}=<label>"
+                + (", --visibility-km V or --extinction-per-km X" if atm else "")
+                + ")"
             )
         lab = group[dim]
         if lab == "new":
@@ -195,6 +201,12 @@ def _has_ellipse_quadrature(scene: Scene) -> bool:
     )
 
 
+def _node_bounds(key: str) -> tuple[int, int]:
+    """(lo, hi) of a node-count field of the scene schema (one bound for file and knob)."""
+    b = schema.field(key).bounds
+    return int(b.lo), int(b.hi)
+
+
 def int_knob(name: str, value, lo: int, hi: int | None = None) -> int:
     ok = isinstance(value, int | np.integer) and not isinstance(value, bool)
     if not ok or value < lo or (hi is not None and value > hi):
@@ -224,17 +236,21 @@ def forecast_knobs(
                 f"ellipse_nodes: scene {cfg.name} has no ellipse quadrature (target "
                 f"{cfg.shape}, beam {cfg.beam}, ellipse_method {cfg.ellipse_method})"
             )
-        changes["ellipse_nodes"] = int_knob("ellipse_nodes", ellipse_nodes, 1, 128)
+        changes["ellipse_nodes"] = int_knob(
+            "ellipse_nodes", ellipse_nodes, *_node_bounds("target.ellipse_nodes")
+        )
     if fading_nodes is not None:
         if cfg.fading is None:
             raise ForecastError(f"fading_nodes: scene {cfg.name} has no [receiver.fading]")
-        changes["fading_nodes"] = int_knob("fading_nodes", fading_nodes, 2, 512)
+        changes["fading_nodes"] = int_knob(
+            "fading_nodes", fading_nodes, *_node_bounds("receiver.fading.nodes")
+        )
     if changes:
         scene = Scene(scene.params, dataclasses.replace(cfg, **changes), scene.source)
     if newton_steps is None:
         attrs = getattr(posterior, "attrs", None) or {}
         newton_steps = int(attrs.get("newton_steps", DEFAULT_NEWTON_STEPS))
-    steps = int_knob("newton_steps", newton_steps, 1, 64)
+    steps = int_knob("newton_steps", newton_steps, 1, MAX_NEWTON_STEPS)
     if dtype is None:
         name = "float64" if jax.config.jax_enable_x64 else "float32"
     else:

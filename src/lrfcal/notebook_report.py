@@ -55,6 +55,7 @@ from lrfcal import report
 from lrfcal.forecast import forecast, format_forecast, posterior_draws, scene_from_posterior
 from lrfcal.forecast_io import detection_model_note
 from lrfcal.inference.diagnostics import identifiability, summary_table
+from lrfcal.provenance import posterior_data_path
 from lrfcal import plots
 
 if posterior_path == "fit now":
@@ -66,7 +67,7 @@ if posterior_path == "fit now":
 else:
     post = lrfcal.read_posterior(posterior_path)
     scene = lrfcal.load_scene(scene_path) if scene_path else scene_from_posterior(post)
-    data_path = data_path or post.attrs.get("data_path")"""
+    data_path = data_path or posterior_data_path(post)"""
         ),
         md("## 1. The system and the scene"),
         code("""display(Markdown(f"**Scene** `{scene.name}` from `{scene.config.source_path}`"))

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import os
 
+from lrfcal.errors import LrfcalError
+
 __all__ = ["ReportError", "execute_notebook", "to_html"]
 
 
-class ReportError(RuntimeError):
+class ReportError(LrfcalError, RuntimeError):
     """A report could not be produced; the message names the failing cell."""
 
 

@@ -12,12 +12,14 @@ from __future__ import annotations
 import os
 import warnings
 
+from lrfcal.errors import LrfcalWarning
+
 __all__ = ["Float32Warning", "warn_if_float32"]
 
 _warned = False
 
 
-class Float32Warning(UserWarning):
+class Float32Warning(LrfcalWarning):
     """lrfcal is computing in float32 because JAX's x64 mode is off."""
 
 

@@ -6,6 +6,10 @@ on, written by :func:`lrfcal.calibrate`) ``scene_sha256 = scene_sha256(scene)``.
 :class:`SceneMismatchWarning` (one line naming both scenes), or with ``strict=True`` a
 :class:`SceneMismatchError`. Posteriors written before ``scene_sha256`` existed are
 compared through the hash of their stored ``scene_toml`` text.
+
+The data file is recorded as ``data_path`` (as given), ``data_path_absolute`` and
+``data_sha256``: :func:`posterior_data_path` finds the file from any folder, and
+:func:`check_posterior_data` says when another file is used with the posterior.
 """
 
 from __future__ import annotations
@@ -13,21 +17,27 @@ from __future__ import annotations
 import hashlib
 import warnings
 from collections.abc import Mapping
+from pathlib import Path
+
+from lrfcal.errors import LrfcalError, LrfcalWarning
 
 __all__ = [
     "SceneMismatchError",
     "SceneMismatchWarning",
     "check_posterior_scene",
+    "check_posterior_data",
+    "posterior_data_path",
+    "absolute_path",
     "scene_sha256",
     "text_sha256",
 ]
 
 
-class SceneMismatchWarning(UserWarning):
+class SceneMismatchWarning(LrfcalWarning):
     """A forecast scene differs from the scene the posterior was calibrated on."""
 
 
-class SceneMismatchError(ValueError):
+class SceneMismatchError(LrfcalError, ValueError):
     """As :class:`SceneMismatchWarning`, raised under ``strict``."""
 
 
@@ -89,3 +99,44 @@ def check_posterior_scene(posterior, scene, *, strict: bool = False) -> bool:
         raise SceneMismatchError(msg)
     warnings.warn(msg, SceneMismatchWarning, stacklevel=2)
     return False
+
+
+def absolute_path(path: str) -> str:
+    """``path`` made absolute (symlinks resolved); ``<memory>`` and ``""`` unchanged."""
+    if not path or path == "<memory>":
+        return path
+    return str(Path(path).resolve())
+
+
+def posterior_data_path(posterior) -> str | None:
+    """The data file a posterior was calibrated on: the recorded path when it resolves
+    from the current folder, else the recorded absolute path when that exists, else
+    the recorded path (None when nothing is recorded)."""
+    attrs = _attrs(posterior)
+    rel, absolute = attrs.get("data_path"), attrs.get("data_path_absolute")
+    if rel and rel != "<memory>" and Path(rel).exists():
+        return str(rel)
+    if absolute and Path(absolute).exists():
+        return str(absolute)
+    return str(rel) if rel else (str(absolute) if absolute else None)
+
+
+def check_posterior_data(posterior, data_path) -> str | None:
+    """A one-line warning when the file ``data_path`` is not the data the posterior was
+    calibrated on (its sha256 differs from the recorded ``data_sha256``), else None (also
+    when the posterior records no hash or the file cannot be read: the reader says so)."""
+    attrs = _attrs(posterior)
+    recorded = attrs.get("data_sha256")
+    if not recorded:
+        return None
+    try:
+        mine = hashlib.sha256(Path(data_path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+    if mine == recorded:
+        return None
+    theirs = attrs.get("data_path_absolute") or attrs.get("data_path") or "?"
+    return (
+        f"data {data_path} is not the data the posterior was calibrated on, {theirs} "
+        f"(sha256 {mine[:12]} vs {str(recorded)[:12]})"
+    )

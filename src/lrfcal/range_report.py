@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from lrfcal.detection import range_at_probability
+from lrfcal.inference.observation import reported_range_m
 from lrfcal.link import received_signal, signal_to_noise
 from lrfcal.rmax import (
     DEFAULT_NEWTON_STEPS,
@@ -49,7 +50,10 @@ def range_report(scene: Scene, pd: float | None = None, *, newton_steps: int | N
     rm, st = float(r.range_m), int(r.status)
     rx = float(crossover_range(scene))
     lines = [f"scene {scene.name}: effects {', '.join(scene.effects)}"]
-    lines.append(f"  R_max            {rm:10.1f} m   ({Status(st).message})")
+    refr = _refraction_lines(scene, rm) if scene.config.refraction else []
+    note = "; true range" if refr else ""
+    lines.append(f"  R_max            {rm:10.1f} m   ({Status(st).message}{note})")
+    lines += refr
     if np.isfinite(rx):
         where = (
             "overfilled (beam larger than target)"
@@ -79,9 +83,41 @@ def range_report(scene: Scene, pd: float | None = None, *, newton_steps: int | N
             rp = range_at_probability(scene, pd, newton_steps=steps)
             lines.append(
                 f"  R at P_d = {pd:<5g} {float(rp.range_m):10.1f} m   "
-                f"({Status(int(rp.status)).message})"
+                f"({Status(int(rp.status)).message}{note})"
             )
+            if refr:
+                rep = float(reported_range_m(scene, rp.range_m))
+                lines.append(f"  R at P_d reported{rep:10.1f} m   (R·n/n_assumed)")
     return "\n".join(lines + _instrument_lines(scene, rm))
+
+
+def _refraction_lines(scene: Scene, rm: float) -> list[str]:
+    """The index n, n_assumed and the reported R_max = R·n/n_assumed (V(26)), which
+    forecast, design and availability give; with the weather, both indices."""
+    cfg = scene.config
+    n = float(scene.params["refractive_index"])
+    n_a = float(scene.params["assumed_refractive_index"])
+    rep = float(reported_range_m(scene, rm))
+    lines = [
+        f"  R_max reported   {rep:10.1f} m   (R·n/n_assumed, V(26): what forecast, design "
+        "and availability give)"
+    ]
+    if cfg.weather_indices is None:
+        lines.append(f"  refraction       n = {n:.9f} (given), n_assumed = {n_a:.9g}")
+        return lines
+    phase, group = cfg.weather_indices
+    kind = cfg.refractive_index_kind
+    other, other_n = ("phase", phase) if kind == "group" else ("group", group)
+    lines.append(
+        f"  refraction       n = {n:.9f} ({kind} index, {cfg.refractive_index_model} from "
+        f"the weather), n_assumed = {n_a:.9g}"
+    )
+    shift_mm = rm * (other_n - n) / n_a * 1e3
+    lines.append(
+        f"  {other} index      {other_n:.9f}: R_max reported {shift_mm:+.1f} mm with it "
+        f'(refractive_index_kind = "{other}")'
+    )
+    return lines
 
 
 def _instrument_lines(scene: Scene, rm: float) -> list[str]:

@@ -31,6 +31,7 @@ __all__ = [
     "plot_traces",
     "plot_prior_vs_posterior",
     "plot_ppc",
+    "ppc_rows",
     "scene_table",
     "reproducibility",
     "gate_verdict",
@@ -79,13 +80,13 @@ def plot_observations(dt):
         pt = np.flatnonzero(kinds == 0)
         x = codes[pt] + np.linspace(-0.15, 0.15, pt.size) if pt.size > 1 else codes[pt]
         ax.plot(x, obs["max_range_m"].values / 1e3, "o", color="C0", label="max range")
-    if "range_lo_m" in obs:
+    if "range_lo_m" in const:
         ce = np.flatnonzero(kinds == 1)
         for j, i in enumerate(ce):
             xx = codes[i] + 0.25 + 0.02 * (j % 5)
             ax.plot(
                 [xx, xx],
-                [obs["range_lo_m"].values[j] / 1e3, obs["range_hi_m"].values[j] / 1e3],
+                [const["range_lo_m"].values[j] / 1e3, const["range_hi_m"].values[j] / 1e3],
                 color="C1",
                 lw=3,
                 label="censored [lo, hi]" if j == 0 else None,
@@ -210,37 +211,63 @@ def plot_prior_vs_posterior(dt):
     return fig
 
 
+def ppc_rows(dt) -> dict[str, dict]:
+    """The posterior predictive check of every row, by kind (``point``, ``censored``,
+    ``trial``; kinds without rows are left out): the row positions in the data file
+    (``rows``), the observation (``observed``; censored rows: ``lo`` and ``hi``), the 5 %,
+    50 % and 95 % predictive quantiles (``lo_q``, ``median``, ``hi_q``) and ``inside``:
+    the observation inside its 90 % predictive interval (censored: the interval
+    [lo, hi] overlaps it)."""
+    pp, obs = dt["posterior_predictive"], dt["observed_data"]
+    out = {}
+    for kind, var in (
+        ("point", "max_range_m"),
+        ("censored", "censored_range_m"),
+        ("trial", "detections"),
+    ):
+        if var not in pp.data_vars or not pp[var].sizes.get(kind, 0):
+            continue
+        x = pp[var].values.reshape(-1, pp[var].shape[-1])
+        lo, med, hi = np.quantile(x, [0.05, 0.5, 0.95], axis=0)
+        entry = {"rows": pp[var].coords[kind].values, "lo_q": lo, "median": med, "hi_q": hi}
+        if kind == "censored":
+            const = dt["constant_data"]
+            a, b = const["range_lo_m"].values, const["range_hi_m"].values
+            entry |= {"lo": a, "hi": b, "inside": (b >= lo) & (a <= hi)}
+        else:
+            y = obs[var].values
+            entry |= {"observed": y, "inside": (y >= lo) & (y <= hi)}
+        out[kind] = entry
+    return out
+
+
 def plot_ppc(dt):
-    """Posterior predictive 90 % intervals for each point row, with the observation."""
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    if "max_range_m" in dt["posterior_predictive"].data_vars:
-        pp = dt["posterior_predictive"]["max_range_m"].values
-        pp = pp.reshape(-1, pp.shape[-1]) / 1e3
-        obs = dt["observed_data"]["max_range_m"].values / 1e3
-        i = np.arange(obs.size)
-        lo, med, hi = np.quantile(pp, [0.05, 0.5, 0.95], axis=0)
-        ax.vlines(i, lo, hi, color="C0", lw=3, alpha=0.5, label="90 % predictive")
-        ax.plot(i, med, "_", color="C0", ms=10)
-        ax.plot(i, obs, "o", color="k", ms=4, label="observed")
-        inside = np.mean((obs >= lo) & (obs <= hi))
-        ax.set_title(
-            f"Posterior predictive check: {inside:.0%} of observations inside their 90 % interval"
-        )
-        ax.set_xlabel("point observation")
-        ax.set_ylabel("max range [km]")
-    elif "detections" in dt["posterior_predictive"].data_vars:
-        pp = dt["posterior_predictive"]["detections"].values
-        pp = pp.reshape(-1, pp.shape[-1])
-        obs = dt["observed_data"]["detections"].values
-        r = dt["constant_data"]["range_m"].values / 1e3
-        lo, hi = np.quantile(pp, [0.05, 0.95], axis=0)
-        ax.vlines(r, lo, hi, color="C0", lw=3, alpha=0.5, label="90 % predictive")
-        ax.plot(r, obs, "o", color="k", label="observed")
-        ax.set_xlabel("range [km]")
-        ax.set_ylabel("detections")
-        ax.set_title("Posterior predictive check (detection counts)")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    """Posterior predictive 90 % intervals for every row (one panel per row kind: point
+    ranges, censored intervals, trial detection counts), with the observation."""
+    rows = ppc_rows(dt)
+    fig, axes = plt.subplots(
+        1, max(len(rows), 1), figsize=(4.5 * max(len(rows), 1) + 1, 3.5), squeeze=False
+    )
+    for ax, (kind, e) in zip(axes[0], rows.items(), strict=False):
+        i = np.arange(e["rows"].size)
+        scale = 1.0 if kind == "trial" else 1e-3
+        band = {"color": "C0", "lw": 3, "alpha": 0.5, "label": "90 % predictive"}
+        ax.vlines(i, e["lo_q"] * scale, e["hi_q"] * scale, **band)
+        ax.plot(i, e["median"] * scale, "_", color="C0", ms=10)
+        if kind == "censored":
+            seen = {"color": "k", "lw": 2, "label": "observed [lo, hi]"}
+            ax.vlines(i + 0.15, e["lo"] * scale, e["hi"] * scale, **seen)
+        else:
+            ax.plot(i, e["observed"] * scale, "o", color="k", ms=4, label="observed")
+        ax.set_xlabel(f"{kind} row")
+        ax.set_ylabel("detections" if kind == "trial" else "range [km]")
+        ax.set_title(f"{kind}: {int(e['inside'].sum())} of {i.size} inside", fontsize=9)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    n = sum(e["rows"].size for e in rows.values())
+    inside = sum(int(e["inside"].sum()) for e in rows.values())
+    fig.suptitle(f"Posterior predictive check: {inside} of {n} rows inside their 90 % interval")
+    fig.tight_layout()
     return fig
 
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 import enum
 import functools
 import math
+import sys
 from typing import NamedTuple
 
 import jax
@@ -51,7 +52,7 @@ from lrfcal.link import (
     log_range_independent_gain,
     log_required_gain,
 )
-from lrfcal.scene import Scene
+from lrfcal.scene import Scene, SceneError
 
 __all__ = [
     "Status",
@@ -63,13 +64,36 @@ __all__ = [
     "crossover_range",
     "operational_coefficient",
     "DEFAULT_NEWTON_STEPS",
+    "MAX_NEWTON_STEPS",
     "MIN_PHYSICAL_RANGE_M",
+    "check_newton_steps",
+    "check_finite_root",
 ]
 
 #: Newton steps after the closed-form start; `lrfcal bench` shows the error per step.
 #: Four reach round-off on the whole hard-case catalogue (thin ellipses, fog, gains to
 #: 1e-30) and the fuzz tests; the fifth is a margin (each step costs ~10 % of a solve).
 DEFAULT_NEWTON_STEPS = 5
+#: Most Newton steps a solve accepts. The steps are unrolled into the compiled program,
+#: so compile time grows with them (measured, `lrfcal range models/composite_haze.toml
+#: --pd 0.9`, 2 shared CPU cores: 25 s at 5 steps, 36 s at 50, 116 s at 200, i.e.
+#: 0.25-0.5 s per step). No float64 solve needs more than 64: a step that is not a
+#: Newton step bisects the bracket in log R, whose width is below 2^10 (log R within
+#: ±354 for any R with a finite R²), and 53 halvings take a width of 2^10 below one ulp
+#: of log R (2^-43 at |log R| < 2^10); 64 leaves a margin of 11.
+MAX_NEWTON_STEPS = 64
+
+
+def check_newton_steps(newton_steps) -> int:
+    """``newton_steps`` as an int in [1, :data:`MAX_NEWTON_STEPS`] (ValueError otherwise)."""
+    ok = isinstance(newton_steps, int) and not isinstance(newton_steps, bool)
+    if not ok or not 1 <= newton_steps <= MAX_NEWTON_STEPS:
+        raise ValueError(
+            f"newton_steps: expected an integer in [1, {MAX_NEWTON_STEPS}], got {newton_steps!r}"
+        )
+    return newton_steps
+
+
 #: Roots below this range [m] are flagged: the far-field model means nothing there.
 MIN_PHYSICAL_RANGE_M = 1.0
 
@@ -223,6 +247,7 @@ def solve_log_range(
     ``log_offset`` raises the required signal (used for R at a detection probability).
     Returns ``(log_range, status)``; where status is NO_RETURN, log_range is -inf.
     """
+    check_newton_steps(newton_steps)
     safe, dead = _sanitise(scene)
     offset = jnp.asarray(log_offset, dtype=jnp.result_type(safe.params["tx_signal"], float))
     u = _solve_log_range(safe, offset, newton_steps, bracket)
@@ -242,6 +267,50 @@ def solve_log_range(
     status = jnp.where(dead, Status.NO_RETURN, status).astype(jnp.int32)
     u = jnp.where(dead, -jnp.inf, u)
     return u, status
+
+
+#: log of the largest range whose square is a finite float64, log sqrt(DBL_MAX) (R ≈
+#: 1.34e154 m): the link gain forms R², so a root above it is +inf or NaN.
+_LOG_MAX_SQUARABLE = 0.5 * math.log(sys.float_info.max)
+
+
+def _signal_fields(scene: Scene) -> str:
+    """The file keys that set S_tx and S_th, for messages."""
+    cfg = scene.config
+    if cfg.pulse_width_ns is not None:
+        tx = "transmitter.pulse_energy_J/pulse_width_ns"
+    elif cfg.signal == "power":
+        tx = "transmitter.peak_power_W"
+    else:
+        tx = "transmitter.pulse_energy_J"
+    unit = "power_W" if cfg.signal == "power" else "energy_J"
+    th = {
+        "min_signal": f"receiver.min_detectable_{unit}",
+        "nei": "receiver.nei_photons",
+        "nep": "receiver.nep_W",
+    }.get(cfg.threshold, "the receiver threshold")
+    return f"{tx} / {th}"
+
+
+def check_finite_root(scene: Scene) -> None:
+    """SceneError (one line naming the signal and threshold fields) when the range
+    equation's root lies beyond float64: the ratio S_tx/S_th may overflow (1e308 W over
+    1e-308 W) although each value is finite, or R² may. Works on the log ratio and the
+    solver's lower bracket (log space, never overflows); a traced scene (under jit,
+    vmap, grad) is not checked."""
+    leaves = jax.tree_util.tree_leaves(scene.params)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return
+    l_req = log_required_gain(scene)
+    lo, _hi = _bracket(scene, l_req)
+    log_ratio, lo = float(jnp.max(-l_req)), float(jnp.max(jnp.where(jnp.isnan(lo), -jnp.inf, lo)))
+    if log_ratio > 2.0 * _LOG_MAX_SQUARABLE or lo > _LOG_MAX_SQUARABLE:
+        raise SceneError(
+            f"{scene.config.source_path}: {_signal_fields(scene)}: the signal ratio "
+            f"S_tx/S_th = exp({log_ratio:.1f}) puts R_max at or beyond exp({lo:.1f}) m, "
+            f"above float64's {math.exp(_LOG_MAX_SQUARABLE):.3g} m (the range equation "
+            "squares R); check the units of both values"
+        )
 
 
 def max_range(
@@ -266,6 +335,7 @@ def max_range(
         gradient, by decision); BELOW_MIN_RANGE (3, the root lies below 1 m, i.e. the
         threshold exceeds the gain at every physical range: the tiny root is returned).
     """
+    check_finite_root(scene)
     u, status = solve_log_range(scene, newton_steps=newton_steps, bracket=bracket)
     return MaxRange(jnp.exp(u), status)
 

@@ -27,13 +27,20 @@ import numpy as np
 from lrfcal import schema
 from lrfcal.scene_check import bounds_error, check_limit
 from lrfcal.scene_parse import parse_scene
-from lrfcal.scene_types import COMPOSITE_MEAN_COSINE, Scene, SceneConfig, SceneError
+from lrfcal.scene_types import (
+    COMPOSITE_MEAN_COSINE,
+    FlatTopOverlapWarning,
+    Scene,
+    SceneConfig,
+    SceneError,
+)
 from lrfcal.schema import FIELDS, LIMITS, MAX_LENGTH_M, PARAM_ALIASES, SHORT_NAMES
 
 __all__ = [
     "Scene",
     "SceneConfig",
     "SceneError",
+    "FlatTopOverlapWarning",
     "load_scene",
     "parse_scene",
     "with_params",

@@ -76,7 +76,10 @@ class Checker:
         v = sec[key]
         if isinstance(v, bool) or not isinstance(v, NUMBER_TYPES):
             self.fail(full, f"expected a number, got {type(v).__name__} {v!r}")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:  # a TOML integer of hundreds of digits
+            self.fail(full, f"must be finite, got an integer of {len(str(abs(v)))} digits")
         if not math.isfinite(v):
             self.fail(full, f"must be finite, got {v}")
         check_limit(full, v, self.path)

@@ -10,6 +10,8 @@ from :mod:`lrfcal.schema`.
 from __future__ import annotations
 
 import math
+import sys
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -18,11 +20,11 @@ import jax.numpy as jnp
 
 from lrfcal import schema
 from lrfcal.effects.atmosphere import condition_extinction_per_km
-from lrfcal.effects.refractive_index import air_refractive_index
+from lrfcal.effects.refractive_index import air_group_index, air_refractive_index
 from lrfcal.precision import warn_if_float32
 from lrfcal.scene_check import NUMBER_TYPES, Checker, check_limit
 from lrfcal.scene_instrument import parse_receiver, parse_transmitter
-from lrfcal.scene_types import COMPOSITE_MEAN_COSINE, Scene, SceneConfig
+from lrfcal.scene_types import COMPOSITE_MEAN_COSINE, FlatTopOverlapWarning, Scene, SceneConfig
 
 __all__ = [
     "parse_scene",
@@ -41,6 +43,7 @@ _WEATHER_KEYS = (
     "relative_humidity",
     "co2_ppm",
     "refractive_index_model",
+    "refractive_index_kind",
 )
 _SHAPE_FIELDS = {
     "extended": (),
@@ -77,7 +80,28 @@ def parse_scene(doc: Mapping, path: str = "<memory>", source: str = "") -> Scene
     ):
         parse(ck, doc, p, cfg)
     config = SceneConfig(name=name, source_path=str(path), **cfg)
+    _announce_default_overlap(doc, config)
     return Scene({k: jnp.asarray(v) for k, v in p.items()}, config, source)
+
+
+def _announce_default_overlap(doc: Mapping, config: SceneConfig) -> None:
+    """FlatTopOverlapWarning for a flat-top scene that leaves ``flat_top_overlap`` to its
+    default where the choice matters: a rectangle, an ellipse or a tilted circle (on an
+    untilted circle, and on an extended target, both forms agree)."""
+    if config.beam != "flat_top" or "flat_top_overlap" in doc.get("transmitter", {}):
+        return
+    if not config.flat_top_cap or config.shape == "extended":
+        return  # flat_top_cap = false (K(12)) is the capped form, as it always was
+    if config.shape == "circle" and not config.tilt_shrinks_target:
+        return
+    warnings.warn(
+        f"{config.source_path}: flat-top scene without transmitter.flat_top_overlap: "
+        'using the exact disc ∩ target overlap ("exact"); write flat_top_overlap = '
+        '"capped" for V\'s min(1, A/πw²) (a longer R_max where the beam partly covers the '
+        'target), or "exact" to keep this and silence the note',
+        FlatTopOverlapWarning,
+        stacklevel=3,
+    )
 
 
 def parse_target(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> None:
@@ -89,12 +113,20 @@ def parse_target(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> Non
     _incidence(ck, tg, p, cfg)
     tilt = ck.boolean(tg, _TG, "tilt_shrinks_target")
     shape = cfg["shape"]
+    if cfg["jitter_mode"] == "random_offset" and shape == "circle" and tilt:
+        # At normal incidence the tilt cannot shrink the circle: it stays a circle (a
+        # cos φ set later, by a prior or an override, is then a reflection factor only,
+        # as with tilt_shrinks_target = false). An explicit true asks for the ellipse.
+        untilted = cfg["incidence"] != "composite" and p["cos_phi"] == 1.0
+        if untilted and "tilt_shrinks_target" not in tg:
+            tilt = False
     if cfg["jitter_mode"] == "random_offset" and not (
         shape == "rectangle" or (shape == "circle" and not tilt)
     ):
         ck.fail(
             "transmitter.pointing_jitter_mode",
-            '"random_offset" needs a rectangle, or a circle with tilt_shrinks_target = false',
+            '"random_offset" needs a rectangle or an untilted circle (incidence 0, or '
+            "tilt_shrinks_target = false)",
         )
     sf = ck.num(tg, _TG, "solid_fraction")
     if sf is not None:
@@ -125,7 +157,7 @@ def _shape(ck: Checker, tg: Mapping, p: dict, cfg: dict[str, Any]) -> None:
             not isinstance(ax, list)
             or len(ax) != 2
             or not all(isinstance(a, NUMBER_TYPES) and not isinstance(a, bool) for a in ax)
-            or not all(a > 0 and math.isfinite(a) for a in ax)
+            or not all(0 < a <= sys.float_info.max for a in ax)  # no NaN, inf, 400-digit int
         ):
             ck.fail("target.semi_axes_m", f"expected two positive numbers [a, b], got {ax!r}")
         for a in ax:
@@ -166,7 +198,12 @@ def parse_atmosphere(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) ->
     """``[atmosphere]`` (optional: vacuum without it): exactly one of an extinction, a
     visibility (with its model) or a Voxtel condition, then refraction (:func:`_refraction`)."""
     cfg.update(atmosphere=None, visibility_model=None, condition=None)
-    cfg.update(refraction=False, refractive_index_model=None)
+    cfg.update(
+        refraction=False,
+        refractive_index_model=None,
+        refractive_index_kind=None,
+        weather_indices=None,
+    )
     if _AT not in doc:
         return
     at = ck.table(doc, _AT)
@@ -199,7 +236,12 @@ def parse_atmosphere(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) ->
 
 
 def _refraction(ck: Checker, at: Mapping, p: dict, cfg: dict[str, Any]) -> None:
-    """A refractive index, given or from the weather (Ciddor/Edlén), and the assumed one."""
+    """A refractive index, given or from the weather (Ciddor/Edlén), and the assumed one.
+
+    The weather gives the group index n_g by default (``refractive_index_kind``): the
+    LRF times a pulse, whose envelope travels at c/n_g; ``"phase"`` gives V's phase
+    index. A given ``refractive_index`` is used as written.
+    """
     n = ck.num(at, _AT, "refractive_index")
     weather = [k for k in _WEATHER_KEYS if k in at]
     if weather:
@@ -215,14 +257,18 @@ def _refraction(ck: Checker, at: Mapping, p: dict, cfg: dict[str, Any]) -> None:
         if "wavelength_m" not in p:
             ck.fail("transmitter.wavelength_nm", "missing required key (n(λ) of air)")
         model = ck.choice(at, _AT, "refractive_index_model")
+        kind = ck.choice(at, _AT, "refractive_index_kind")
         t_c = ck.si(at, _AT, "temperature_C")
         p_pa = ck.si(at, _AT, "pressure_kPa")
         rh = ck.si(at, _AT, "relative_humidity")  # a fraction
         co2 = ck.si(at, _AT, "co2_ppm")
-        n = float(air_refractive_index(p["wavelength_m"], t_c, p_pa, rh, co2, model=model))
-        cfg["refractive_index_model"] = model
-    elif "refractive_index_model" in at:
-        ck.fail("atmosphere.refractive_index_model", "needs temperature_C, pressure_kPa, ...")
+        args = (p["wavelength_m"], t_c, p_pa, rh, co2)
+        phase = float(air_refractive_index(*args, model=model))
+        group = float(air_group_index(*args, model=model))
+        n = group if kind == "group" else phase
+        cfg.update(
+            refractive_index_model=model, refractive_index_kind=kind, weather_indices=(phase, group)
+        )
     if n is not None:
         cfg["refraction"] = True
         p["refractive_index"] = n

@@ -25,14 +25,22 @@ from lrfcal.effects.beam import FlatTopBeam, GaussianBeam, beam_component
 from lrfcal.effects.fading import GammaFading, LognormalFading, fading_component
 from lrfcal.effects.orientation import SpecularHighlight, specular_component
 from lrfcal.effects.target import Target, target_component
+from lrfcal.errors import LrfcalError, LrfcalWarning
 
-__all__ = ["Scene", "SceneConfig", "SceneError", "COMPOSITE_MEAN_COSINE"]
+__all__ = ["Scene", "SceneConfig", "SceneError", "FlatTopOverlapWarning", "COMPOSITE_MEAN_COSINE"]
 
 COMPOSITE_MEAN_COSINE = 2.0 / math.pi  # V, "Target Shape": uniform incidence on [0, π/2]
 
 
-class SceneError(ValueError):
+class SceneError(LrfcalError, ValueError):
     """A scene file or override is invalid. The message names the file and the key."""
+
+
+class FlatTopOverlapWarning(LrfcalWarning):
+    """A flat-top scene that does not name ``flat_top_overlap`` gets the exact overlap,
+    whose F is up to 9.8 % below the capped V(14) form on V's tilted square (49 % on a
+    2.3 m × 0.5 m target), so its R_max is shorter; the notice says so on load. Name the
+    key to choose and silence it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +71,8 @@ class SceneConfig:
     condition: str | None = None  # Voxtel Table 2 name, when given so
     refraction: bool = False
     refractive_index_model: str | None = None  # None (a constant) | ciddor | edlen
+    refractive_index_kind: str | None = None  # None (a constant) | group | phase
+    weather_indices: tuple[float, float] | None = None  # (phase n, group n_g) of the weather
     threshold: str = "min_signal"  # min_signal | nei | nep
     background: bool = False
     receiver_currents: bool = False  # responsivity_A_W given
@@ -110,8 +120,8 @@ class SceneConfig:
         elif self.atmosphere == "visibility":
             out.append(f"atmosphere:visibility({self.visibility_model})")
         if self.refraction:
-            model = self.refractive_index_model
-            out.append("refractive_index" + (f"({model})" if model else ""))
+            model, kind = self.refractive_index_model, self.refractive_index_kind
+            out.append("refractive_index" + (f"({model},{kind})" if model else ""))
         out.append(f"threshold:{self.threshold}")
         if self.background:
             out.append("solar_background")

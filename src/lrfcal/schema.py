@@ -27,7 +27,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from lrfcal.effects.atmosphere import VISIBILITY_MODELS
-from lrfcal.effects.refractive_index import REFRACTIVE_INDEX_MODELS
+from lrfcal.effects.refractive_index import REFRACTIVE_INDEX_KINDS, REFRACTIVE_INDEX_MODELS
 
 __all__ = [
     "Bounds",
@@ -38,6 +38,7 @@ __all__ = [
     "SHORT_NAMES",
     "LIMITS",
     "RANGE_UNITS",
+    "RANGE_BOUNDS",
     "SECTIONS",
     "field",
     "section_keys",
@@ -139,6 +140,11 @@ class Field:
 #: 1e150 m for every length (tests/test_scene_limits.py). A half-angle (divergence,
 #: jitter 1σ) is below 90°: beyond, tan and the footprint lose meaning (NaN above ~1e7 mrad).
 MAX_LENGTH_M = 1e150
+#: Most fading quadrature nodes: numpy's Gauss-Hermite and scipy's generalised
+#: Gauss-Laguerre rules stay finite (weights summing to 1) to 360 nodes and turn NaN by
+#: 400 (tests/test_bounds.py); 256 keeps a margin. Memory: a P_d evaluation holds
+#: elements × nodes float64, e.g. 4000 draws × 200 ranges × 256 nodes × 8 B = 1.6 GB.
+MAX_FADING_NODES = 256
 _MM = 1e-3  # mm -> m, mrad -> rad
 _NANO = 1e-9  # nm -> m, ns -> s, nA -> A
 _LEN_M = (MAX_LENGTH_M, "1e150 m")
@@ -220,7 +226,7 @@ SCHEMA: tuple[Field, ...] = (
     _N("receiver.fading.scintillation_index", "scintillation_index", 1.0, _POS,
        "lognormal fading: scintillation index [1]"),
     _I("receiver.fading.speckle_modes", Bounds(1), None, "gamma fading: speckle modes M [1]"),
-    _I("receiver.fading.nodes", Bounds(2), 16, "fading quadrature nodes [1]"),
+    _I("receiver.fading.nodes", Bounds(2, MAX_FADING_NODES), 16, "fading quadrature nodes [1]"),
     # --- target ----------------------------------------------------------------------
     _C("target.shape", _SHAPES, "extended", "target shape"),
     _N("target.radius_m", "radius_m", 1.0, _POS, "circle radius [m]", limit=_LEN_M),
@@ -262,6 +268,8 @@ SCHEMA: tuple[Field, ...] = (
     _N("atmosphere.co2_ppm", None, 1.0, Bounds(0.0, 2000.0), "CO2 fraction [ppm]", 450.0),
     _C("atmosphere.refractive_index_model", REFRACTIVE_INDEX_MODELS, "ciddor",
        "n(λ) of air from the weather"),
+    _C("atmosphere.refractive_index_kind", REFRACTIVE_INDEX_KINDS, "group",
+       "index from the weather: group (a pulse's time of flight) or phase (V, NIST)"),
     # --- background ------------------------------------------------------------------
     _N("background.spectral_irradiance_W_m2_nm", "bg_irradiance_W_m2_nm", 1.0, _NNEG,
        "solar spectral irradiance [W/m²/nm]"),
@@ -282,6 +290,10 @@ SCHEMA: tuple[Field, ...] = (
 #: Observation range columns (``max_range_m``, ``range_lo_km``, ...): unit suffix ->
 #: factor to metres.
 RANGE_UNITS: dict[str, float] = {"m": 1.0, "km": 1e3}
+#: Allowed observed ranges [m] (every range column, after its unit factor): a range is a
+#: length, so it has the bound of every length, :data:`MAX_LENGTH_M` (the model squares
+#: it). Zero and negative ranges are not ranges.
+RANGE_BOUNDS = Bounds(0.0, MAX_LENGTH_M, lo_open=True)
 
 _BY_KEY: dict[str, Field] = {f.file_key: f for f in SCHEMA}
 

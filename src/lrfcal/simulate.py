@@ -18,11 +18,57 @@ import numpy as np
 
 from lrfcal import schema
 from lrfcal._io import atomic_text
+from lrfcal.data_header import ObservationError
 from lrfcal.inference import observation
 from lrfcal.rmax import Status, max_range
 from lrfcal.scene import Scene, SceneError, validate_override, with_params
 
-__all__ = ["simulate", "write_csv_atomic", "parse_conditions"]
+__all__ = [
+    "simulate",
+    "write_csv_atomic",
+    "parse_conditions",
+    "SimulationError",
+    "MAX_ROWS",
+    "MAX_TRIAL_RANGES",
+    "MAX_SHOTS",
+]
+
+#: Most rows one call writes (conditions × (n + censored + trial ranges)). Memory: a row
+#: is a dict of one to four short strings, 263 B each (tracemalloc, 2e5 rows), so 1e6
+#: rows hold 0.26 GB plus the CSV text (~30 MB); time: 0.2 ms a row on 2 shared cores,
+#: about 200 s for 1e6. Checked before any row is drawn.
+MAX_ROWS = 1_000_000
+#: Most trial ranges per condition: each is one eager P_d evaluation, 68 ms measured,
+#: so 1000 take about 70 s.
+MAX_TRIAL_RANGES = 1000
+#: Most shots per trial row: the loader stores counts as float64, exact to 2^53.
+MAX_SHOTS = 2**53
+
+
+class SimulationError(ObservationError):
+    """A simulation request that is out of bounds (one line naming the argument)."""
+
+
+def _check_sizes(n, censored, trials, shots, conditions) -> None:
+    for name, v in (("n", n), ("censored", censored)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+            raise SimulationError(f"{name}: expected an integer >= 0, got {v!r}")
+    if trials is not None and len(trials) > MAX_TRIAL_RANGES:
+        raise SimulationError(
+            f"trials: at most {MAX_TRIAL_RANGES} ranges per condition, got {len(trials)}"
+        )
+    if isinstance(shots, bool) or not isinstance(shots, int | np.integer):
+        raise SimulationError(f"shots: expected an integer in [1, {MAX_SHOTS}], got {shots!r}")
+    if trials and not 1 <= shots <= MAX_SHOTS:
+        raise SimulationError(f"shots: expected an integer in [1, {MAX_SHOTS}], got {shots}")
+    k = len(conditions) if conditions else 1
+    total = k * (int(n) + int(censored) + len(trials or ()))
+    if total > MAX_ROWS:
+        which = "n" if n >= censored else "censored"
+        raise SimulationError(
+            f"{which}: {k} condition(s) × ({n} point + {censored} censored + "
+            f"{len(trials or ())} trial) rows = {total} rows, above the bound of {MAX_ROWS}"
+        )
 
 
 def parse_conditions(text: str) -> list[tuple[str, float]]:
@@ -68,7 +114,12 @@ def simulate(
         censored: censored rows per condition (bracketed on a 250 m grid).
         trials: ranges [m] for detection-trial rows (per condition), ``shots`` each.
         truth: parameter values set on the scene first (mission names).
+
+    Raises:
+        SimulationError: more than :data:`MAX_ROWS` rows, :data:`MAX_TRIAL_RANGES`
+            trial ranges or :data:`MAX_SHOTS` shots, checked before any row is drawn.
     """
+    _check_sizes(n, censored, trials, shots, conditions)
     rng = np.random.default_rng(seed)
     truth = dict(truth or {})
     where = f"{scene.config.source_path}: true value"

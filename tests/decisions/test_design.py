@@ -218,6 +218,41 @@ def test_cli_writes_answer(ref_posterior_path, tmp_path, capsys, models_dir):
     assert row["status"] == "root" and row["credible_value"] == pytest.approx(5000.0, rel=1e-9)
 
 
+def test_cli_gradient_carries_its_unit(ref_posterior_path, ref_posterior, ref_scene, tmp_path,
+                                       capsys, models_dir):  # fmt: skip
+    """dx*/db in the CSV (column named per km, header naming W per km), the printed line
+    and the .nc (CF units 'W m-1') agree with a central finite difference of the answer
+    over the required range, computed here: x*(5.01 km) − x*(4.99 km) over 0.02 km."""
+    import re
+
+    import pandas as pd
+    import xarray as xr
+
+    xs = [
+        float(design(
+            ref_posterior, ref_scene, f"R_pd>={b}km@0.9,cred=0.95",
+            {"peak_power_W": (1e5, 1e8)}, max_draws=DRAWS, visibility_km=VIS,
+        ).design_value)
+        for b in (4.99, 5.01)
+    ]  # fmt: skip
+    fd_per_km = (xs[1] - xs[0]) / 0.02
+    out, nc = tmp_path / "d.csv", tmp_path / "d.nc"
+    args = ["--require", REQ, "--vary", "peak_power_W=1e5:1e8", "--visibility-km", str(VIS)]
+    assert _cli(ref_posterior_path, models_dir, *args, "--out", str(out)) == 0
+    text = capsys.readouterr().out
+    printed = float(re.search(r"d peak_power_W / d required = (\S+) W per km", text).group(1))
+    assert printed == pytest.approx(fd_per_km, rel=1e-3)  # 4 significant digits printed
+    head = out.read_text().splitlines()[0]
+    assert "d_design_d_required_per_km in W per km" in head
+    row = pd.read_csv(out, comment="#").iloc[0]
+    assert "d_design_d_required" not in row.index  # no column without its unit
+    assert row["d_design_d_required_per_km"] == pytest.approx(fd_per_km, rel=1e-5)
+    assert _cli(ref_posterior_path, models_dir, *args, "--out", str(nc)) == 0
+    with xr.open_dataset(nc) as ds:
+        assert ds.d_design_d_required.attrs["units"] == "W m-1"
+        assert float(ds.d_design_d_required) * 1e3 == pytest.approx(fd_per_km, rel=1e-5)
+
+
 @pytest.mark.parametrize(
     "args, part",
     [

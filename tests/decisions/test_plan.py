@@ -15,6 +15,7 @@ References:
   each recalibrated with MAP + Laplace; one-sided paired t-test at level 0.05.
 """
 
+import jax
 import numpy as np
 import pytest
 
@@ -133,12 +134,14 @@ def test_nmc_trial_rows_match_exact_enumeration(ref_posterior, ref_scene, tmp_pa
 
 def test_repeated_observation_still_informs(ranked, ref_posterior, ref_scene, tmp_path):
     """A point row at 'clear' repeats the kind of row the data hold eight of: still
-    positive information (a ninth row narrows the clear-day R_max: Var μ > 0)."""
+    positive information (a ninth row narrows the clear-day R_max: Var μ > 0), and
+    nested MC tells it apart from 0 (more than 2 s.e.: not printed as '≈ 0')."""
     f = tmp_path / "c.csv"
     f.write_text("condition\nclear\n")
     for method in ("linear", "nmc"):
         ds = plan(ref_posterior, ref_scene, f, target="eig", method=method, **KW)
-        assert float(ds.eig[0]) > 3 * float(ds.score_se[0]) + 1e-6
+        assert float(ds.eig[0]) > 2 * float(ds.score_se[0]) + 1e-6
+        assert not bool(ds.within_mc_error[0])
     lin = ranked["linear"]
     i = list(lin.name.values).index("max_range_clear")
     assert float(lin.score[i]) > 0
@@ -186,7 +189,13 @@ def test_parse_target(ref_scene, ref_posterior):
         ("condition,range_m,shots\nclear,3000,2.5\n", "row 2, column 'shots'"),
         ("condition\nfog\n", "row 2, column 'condition': 'fog'"),
         ("condition,colour\nclear,red\n", "column 'colour': unknown column"),
-        ("condition,visibility_km\nclear,10\n", "alpha_per_km has a prior"),
+        (
+            "condition,visibility_km\nclear,10\n",
+            "column 'visibility_km': condition 'clear' is a calibrated condition",
+        ),
+        ("condition\nfog\n", "needs its visibility_km or extinction_per_km"),
+        ("name,condition\na,\n", "row 2, column 'condition': empty group label; a trial"),
+        ("condition,visibility_km,extinction_per_km\n,2,0.5\n", "stated twice"),
         ("# only a comment\n", "no candidate rows"),
     ],
 )
@@ -196,7 +205,7 @@ def test_bad_candidate_file_exit_2(ref_posterior_path, tmp_path, capsys, text, w
     rc = main(["plan", str(ref_posterior_path), "--candidates", str(f)])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and err.startswith("error: ")
-    assert where in err and ("bad.csv" in err or "alpha" in err)
+    assert where in err and "bad.csv" in err
 
 
 def test_trial_needs_noise_model(ref_posterior, models_dir, tmp_path):
@@ -230,6 +239,220 @@ def test_load_candidates_kinds(ref_posterior, data_dir):
     assert c.n == 15 and list(c.obs.kind[:4]) == [0, 0, 0, 2]
     assert c.describe(3) == "trial 3000 m x 40 condition=clear"
     assert c.obs.groups["condition"][1] == ("clear", "haze", "mist")
+
+
+# ------------------------------------------------------------------ new weather
+VIS_NEW = 2.0  # km: R_max about 1.44 km there (5-95 %: 1.39-1.50 km)
+
+
+def test_new_condition_by_visibility_matches_brute_force(ref_posterior, ref_scene, tmp_path):
+    """A row with no condition and visibility_km = 2 is a trial at that known extinction
+    (α = the stated value, as forecast --visibility-km sets it). Its information on
+    C·ρ·cos φ is nonzero: a known α lets the outcome speak to the product alone.
+    References, computed here from draws through lrfcal.with_params(visibility_km=2)
+    (the forecast route; not plan's α injection): the trial's nested-MC targets by
+    exact enumeration of its binomial support (as above, rel. 1e-8), and the point
+    row's Bayes-linear scores by the Gaussian conditioning formulas."""
+    from scipy.stats import binom
+
+    from lrfcal.decisions.plan import parameter_draws
+    from lrfcal.inference.observation import detection_probability_reported
+
+    f = tmp_path / "new.csv"
+    f.write_text(
+        "name,condition,visibility_km,range_m,shots\n"
+        f"trial_2km,,{VIS_NEW},1440,40\npoint_2km,,{VIS_NEW},,\n"
+    )
+    ds = plan(ref_posterior, ref_scene, f, target=TARGET, control=False, **KW)
+    lin = plan(ref_posterior, ref_scene, f, target=TARGET, method="linear", **KW)
+    assert list(ds.alpha.values) == ["stated", "stated"]
+    theta, _ = parameter_draws(ref_posterior, max_draws=KW["max_draws"])
+    x = np.exp(theta)
+    kw = {"C": x[:, 0], "rho": x[:, 1], "cos_phi": x[:, 5]}
+    g = np.log(np.asarray(lrfcal.max_range(lrfcal.with_params(
+        ref_scene, **kw, visibility_km=10.0)).range_m))  # fmt: skip
+    s2 = lrfcal.with_params(ref_scene, **kw, visibility_km=VIS_NEW)
+    m, n = KW["inner_draws"], KW["outer_draws"]
+    inner, outer = slice(0, m), slice(m, m + n)
+    # the trial: enumeration of y = 0..40
+    p = np.clip(np.asarray(detection_probability_reported(s2, 1440.0)), 1e-12, 1 - 1e-12)
+    ys = np.arange(41)[:, None]
+    lik_in, lik_out = binom.pmf(ys, 40, p[inner][None]), binom.pmf(ys, 40, p[outer][None])
+    w = lik_in / lik_in.sum(axis=1, keepdims=True)
+    var_y = w @ g[inner] ** 2 - (w @ g[inner]) ** 2
+    want_var = np.sum(lik_out.mean(axis=1) * var_y)
+    mix = lik_in.mean(axis=1)
+    want_eig = np.mean(np.sum(lik_out * (np.log(lik_out + 1e-300) - np.log(mix)[:, None]), 0))
+    assert float(ds.var_after[0]) == pytest.approx(want_var, rel=1e-8)
+    assert float(ds.eig[0]) == pytest.approx(want_eig, rel=1e-8)
+    assert want_eig > 0.1 and float(ds.eig[0]) > 5 * float(ds.eig_se[0])
+    # the point row: (g, μ) jointly Gaussian, μ = log R_max at 2 km, y = μ + σ_obs·ε
+    mu = np.log(np.asarray(lrfcal.max_range(s2).range_m))
+    sig = x[:, -1]
+    cov = np.mean((g - g.mean()) * (mu - mu.mean()))
+    want_drop = cov**2 / (np.var(mu) + np.mean(sig**2))
+    want_eig = 0.5 * np.log1p(np.var(mu) * np.mean(sig**-2.0))
+    assert float(lin.score[1]) == pytest.approx(want_drop, rel=1e-6)
+    assert float(lin.eig[1]) == pytest.approx(want_eig, rel=1e-6)
+    # Kim et al. (2001): α = 3.912/V·(λ/550 nm)^(−q), q = 0.16·V + 0.34 for 1 < V < 6 km
+    lam = float(ref_scene.params["wavelength_m"])
+    kim = 3.912 / VIS_NEW * (lam / 550e-9) ** -(0.16 * VIS_NEW + 0.34)
+    np.testing.assert_allclose(lin.alpha_per_km_stated, kim, rtol=1e-12)
+
+
+def test_new_condition_in_the_cli_table(ref_posterior_path, tmp_path, capsys):
+    """A new label with a stated extinction and a calibrated row side by side: the
+    printed table and the CSV say which α each used."""
+    import pandas as pd
+
+    f, out = tmp_path / "c.csv", tmp_path / "p.csv"
+    f.write_text("name,condition,extinction_per_km\nfog_day,fog,1.5\nclear_day,clear,\n")
+    argv = ["plan", str(ref_posterior_path), "--candidates", str(f), "--target", "eig",
+            "--max-draws", "600", "--inner-draws", "300", "--outer-draws", "300",
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    row = next(ln for ln in text.splitlines() if "fog_day" in ln)
+    assert "stated" in row and "condition=fog extinction_per_km=1.5" in row
+    assert "calibrated" in next(ln for ln in text.splitlines() if "clear_day" in ln)
+    df = pd.read_csv(out, comment="#").set_index("name")
+    assert df.loc["fog_day", "alpha"] == "stated" and df.loc["clear_day", "alpha"] == "calibrated"
+    assert df.loc["fog_day", "alpha_per_km_stated"] == pytest.approx(1.5, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_new_condition_from_the_population(ref_scene, data_dir, tmp_path):
+    """α partially pooled over conditions (lognormal α: log α_new = log centre + τ·z):
+    a row naming a new condition without a visibility draws α from the population.
+    References: per draw log α_new − log centre = τ·z with z ~ N(0, 1) independent of
+    the draws, so over n draws its mean is 0 within 4·sd/√n and its variance E[τ²]
+    within 4·√(2/n) relative (normal z; the Laplace draws' τ is nearly constant);
+    two rows with the same new label share one α (equal scores), two new labels are
+    independent (|corr| < 4/√n)."""
+    from lrfcal.decisions.plan import parameter_draws, stated_alpha
+    from lrfcal.inference.priors import parse_priors
+
+    obs = lrfcal.load_observations(data_dir / "ref_a_kruapech_visibility.csv")
+    priors = parse_priors({
+        "C": {"dist": "uniform", "low": 0.01, "high": 1.0},
+        "rho": {"dist": "truncnormal", "loc": 0.21, "scale": 0.03, "low": 0.01, "high": 1.0},
+        "cos_phi": {"dist": "uniform", "low": 0.2, "high": 1.0},
+        "alpha_per_km": {"dist": "lognormal", "loc": -1.5, "scale": 1.5, "per": "condition",
+                         "pool": "partial"},
+        "sigma_obs": {"dist": "halfnormal", "scale": 0.2},
+    })  # fmt: skip
+    with jax.numpy_dtype_promotion("standard"):
+        post = lrfcal.calibrate(ref_scene, obs, priors, sampler="map", laplace_draws=2000,
+                                seed=0, progress=False, prior_draws=1)  # fmt: skip
+    f = tmp_path / "c.csv"
+    f.write_text("name,condition,visibility_km\nclear,clear,\nnew_a,,\nfog,fog,\nfog2,fog,\n"
+                 "vis2,,2\n")  # fmt: skip
+    ds = plan(post, ref_scene, f, target="eig", method="linear", max_draws=None)
+    assert list(ds.alpha.values) == ["calibrated", "population", "population", "population",
+                                      "stated"]  # fmt: skip
+    assert float(ds.eig[2]) == float(ds.eig[3])
+    cands = load_candidates(f, post)
+    theta, layout = parameter_draws(post, max_draws=None, new_alpha=stated_alpha(ref_scene, cands))
+    i = [n for n, _, _ in layout].index("alpha_per_km")
+    start = sum(size for _, _, size in layout[:i])
+    new_a, fog = theta[:, start + 3], theta[:, start + 4]  # after clear, haze, mist
+    flat = post["posterior"].to_dataset().stack(s=("chain", "draw"))
+    # the same seeded order as parameter_draws (every draw kept)
+    order = np.random.default_rng(0).choice(flat.sizes["s"], flat.sizes["s"], replace=False)
+    centre = np.log(flat["alpha_per_km_pop"].values[order])
+    tau2 = np.mean(flat["alpha_per_km_tau"].values ** 2)
+    n = theta.shape[0]
+    for col in (new_a, fog):
+        d = col - centre
+        assert abs(d.mean()) < 4 * d.std() / np.sqrt(n)
+        assert np.var(d) == pytest.approx(tau2, rel=4 * np.sqrt(2 / n))
+    assert abs(np.corrcoef(new_a - centre, fog - centre)[0, 1]) < 4 / np.sqrt(n)
+
+
+# ------------------------------------------------------------ Monte Carlo error
+def _reordered(post, order):
+    """The posterior with its draws stored in another order (every variable alike)."""
+    import xarray as xr
+
+    ds = post["posterior"].to_dataset()
+    c, d = ds.sizes["chain"], ds.sizes["draw"]
+    new = {}
+    for k, v in ds.data_vars.items():
+        flat = v.values.reshape(c * d, *v.shape[2:])[order]
+        new[k] = (v.dims, flat.reshape(v.shape))
+    out = post.copy()
+    out["posterior"] = xr.DataTree(xr.Dataset(new, coords=ds.coords, attrs=ds.attrs))
+    return out
+
+
+def test_draw_order_does_not_matter(ranked, ref_posterior, ref_scene, data_dir):
+    """A posterior is a set of draws: stored sorted by C (the extreme of MCMC
+    autocorrelation, one end of the ridge first), the plan must agree with the
+    unsorted one within Monte Carlo error (4 s.e. of the difference, each plan's
+    own s.e.), for every candidate."""
+    c = ref_posterior["posterior"]["C"].values.ravel()
+    post = _reordered(ref_posterior, np.argsort(c))
+    ds = plan(post, ref_scene, data_dir.parent / CANDIDATES, target=TARGET, **KW)
+    ref = ranked["nmc"]
+    gap = np.abs(ds.score.values - ref.score.values)
+    tol = 4 * np.hypot(ds.score_se.values, ref.score_se.values) + 1e-3 * float(ref.var_before[0])
+    assert np.all(gap <= tol), ds.name.values[gap > tol]
+
+
+@pytest.mark.slow
+def test_se_covers_the_spread_between_seeds(ref_posterior, ref_scene, tmp_path):
+    """8 seeds (each a new random split of the draws into inner and outer, and new
+    outcome noise). Per candidate k the sample sd s_k of the 8 scores against the mean
+    reported s.e. se_k: if se_k is the sd of one estimate, s_k²/se_k² ~ χ²₇/7, and the
+    mean of that ratio over candidates is at worst (all candidates perfectly correlated)
+    χ²₇/7 too; P(χ²₇/7 > 1.5²) = 0.028, so an RMS ratio above 1.5 says the s.e. misses
+    spread. Below: one candidate's s_k/se_k under 0.1 (P(χ²₇/7 < 0.01) = 7e-7 for
+    independent replications) says the seed does not resample what the s.e. describes
+    (the draws' split or the outcome is fixed whatever the seed). Both
+    scores: the variance reduction (control variate) and the EIG."""
+    f = tmp_path / "c.csv"
+    f.write_text(
+        "condition,range_m,shots\nclear,,\nhaze,,\nclear,3300,40\nhaze,2550,40\nmist,1570,10\n"
+    )
+    kw = {"max_draws": 600, "inner_draws": 150, "outer_draws": 150}
+    for target in (TARGET, "eig"):
+        runs = [plan(ref_posterior, ref_scene, f, target=target, seed=s, **kw) for s in range(8)]
+        score = np.array([r.score.values for r in runs])
+        se = np.array([r.score_se.values for r in runs]).mean(axis=0)
+        each = score.std(axis=0, ddof=1) / se
+        assert np.sqrt(np.mean(each**2)) <= 1.5, (target, each)
+        assert each.min() >= 0.1, (target, each)
+
+
+def test_scores_within_mc_error_print_as_zero(ranked, tmp_path):
+    """Variance reductions and information gains cannot be negative: an estimate within
+    2 s.e. of 0 prints as '≈ 0' (table and plot), never as a negative number; the CSV
+    keeps the raw estimate and its s.e."""
+    import pandas as pd
+
+    from lrfcal.decisions.plan_io import format_plan, plot_plan, write_plan
+
+    for ds in ranked.values():
+        zero = ds.score.values <= 2 * ds.score_se.values
+        assert np.array_equal(ds.within_mc_error.values, zero)
+        text = format_plan(ds)
+        body = text.splitlines()[2 : 2 + ds.sizes["candidate"]]
+        for ln in body:
+            cells = ln.split()
+            name = cells[1]
+            i = list(ds.name.values).index(name)
+            if zero[i]:
+                assert "≈ 0" in ln
+            numbers = [float(c.rstrip("%")) for c in cells[2:7] if c[:1] in "-0123456789"]
+            assert min(numbers, default=0.0) >= 0, ln
+        out = tmp_path / f"{ds.attrs['method']}.csv"
+        write_plan(ds, out)
+        df = pd.read_csv(out, comment="#")
+        np.testing.assert_array_equal(np.sort(df.score), np.sort(ds.score.values))
+        widths = [p.get_width() for p in plot_plan(ds).axes[0].patches]
+        assert min(widths) >= 0
+    # the nested-MC fixture has such rows (a saturated trial: no information)
+    assert ranked["nmc"].within_mc_error.values.any()
 
 
 # ----------------------------------------------------------------- the simulation study

@@ -16,6 +16,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from reference import (
+    JITTER_CASES,
+    JITTER_NFS,
+    JITTER_PD_ATOL,
+    JITTER_PD_ATOL_F32,
+    jitter_pd_monte_carlo,
+    jitter_problem,
+    jitter_scene,
+)
 
 import lrfcal
 from lrfcal.effects.jitter import offset_fraction_nodes
@@ -184,6 +193,40 @@ def test_pd_vs_scipy_quad(shape, jitter_mrad, r):
     assert float(pd_jit(scene(shape, jitter_mrad), r)) == pytest.approx(ref, abs=1e-5)
 
 
+#: P_d at every N_f of JITTER_NFS in one call (N_f broadcasts like any parameter).
+pd_nf_jit = jax.jit(
+    lambda sc, nf, r: lrfcal.detection_probability(
+        lrfcal.with_params(sc, **{"receiver.threshold_factor": nf}), r
+    )
+)
+MC_OFFSETS = 1_000_000
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_pd_vs_monte_carlo_at_every_threshold_factor(shape):
+    """N_f = 3 ... 12 (JITTER_NFS), where the per-offset P_d Φ(N_f(cF - 1)) reaches
+    Φ(-N_f), not 0, as the beam leaves the target: lrfcal (16 nodes; float64 and
+    float32) vs a seeded NumPy Monte Carlo over 1e6 offsets (reference.py, control
+    variate F̄), within 5 standard errors (se ≤ 2e-4, asserted) + the node tolerance
+    (float32: + JITTER_PD_ATOL_F32). On the circle at 4 km and the 6 m × 2.5 m rectangle
+    at 5 km (reference.JITTER_CASES) a rule with one panel from the step's upper side
+    to the beam's far edge is 4.5e-3 and 2.5e-3 off at N_f = 6 (> 12 se)."""
+    spec, r = JITTER_CASES[shape]
+    kind, size, w, sig, c = jitter_problem(spec, r)
+    est, se = jitter_pd_monte_carlo(kind, size, w, sig, c, JITTER_NFS, MC_OFFSETS, seed=7)
+    assert np.all(se <= 2e-4)
+    s = jitter_scene(spec)
+    nfs = jnp.asarray(JITTER_NFS)
+    got = np.asarray(pd_nf_jit(s, nfs, r))
+    np.testing.assert_array_less(np.abs(got - est), 5 * se + JITTER_PD_ATOL[16])
+    got32 = pd_nf_jit(s.astype(jnp.float32), nfs.astype(jnp.float32), jnp.float32(r))
+    assert got32.dtype == jnp.float32
+    got32 = np.asarray(got32, np.float64)
+    np.testing.assert_array_less(
+        np.abs(got32 - est), 5 * se + JITTER_PD_ATOL[16] + JITTER_PD_ATOL_F32
+    )
+
+
 def test_spread_lowers_pd_near_rmax_and_raises_it_far_out():
     """The offset spreads the return: P_d at R below the widened-beam R_max falls (some
     shots miss), beyond it rises (some shots hit the beam's centre)."""
@@ -196,6 +239,7 @@ def test_spread_lowers_pd_near_rmax_and_raises_it_far_out():
 r90_jit = jax.jit(lambda sc: lrfcal.range_at_probability(sc, 0.9))
 
 
+@pytest.mark.slow  # ~1.5 min a shape: tracing R_90 and its implicit gradient at 32 nodes
 @pytest.mark.parametrize("shape", SHAPES)
 def test_range_at_probability_and_gradients(shape):
     """R_90: P_d(R_90) = 0.9, below R_90 without jitter; dP_d/dσ and dR_90/dσ (implicit)

@@ -1,7 +1,7 @@
 """Exact flat-top overlap (lrfcal.effects.overlap): the area of the beam disc ∩ target.
 
 References: mpmath area integrals written here from the geometry (no lrfcal code), the
-limits derived in each docstring, and the issue's figures for the capped form's error:
+limits derived in each docstring, and two figures for the capped form's error:
 Voxtel's tilted 2.3 m square (2.3 × 2.3 cos 30°) and a 2.3 m × 0.5 m target.
 """
 
@@ -181,7 +181,7 @@ def test_area_gradients_vs_mpmath_derivative(w):
         assert float(ge[k]) == pytest.approx(float(ref_e), rel=1e-8, abs=1e-10), k
 
 
-# ----------------------------------------------------------- the issue's two figures
+# ----------------------------------------------------------- the capped form's error, two figures
 def _max_overstatement(width, height):
     """1 - F_exact/F_capped at its maximum, which is where the capped form reaches 1
     (πw² = 4ab): for smaller w the cap is 1 and F_exact rises; for larger w the ratio
@@ -191,11 +191,11 @@ def _max_overstatement(width, height):
     return 1.0 - float(jnp.exp(rect_jit(a, b, math.log(w2)))), w2
 
 
-def test_capped_overstates_voxtel_tilted_square_by_9_6_percent():
+def test_capped_overstates_voxtel_tilted_square_by_9_81_percent():
     """V Table 1: 2.3 m × 2.3 m at 30°, projected 2.3 × 1.992 m. The capped F is 1 at
     R = √(4ab/π)/φ = 2415 m (V(7)'s R_OF with the cos 30°), where the exact F is lower
-    by 9.81 % (1 - F_exact/F_capped; the issue's "up to 9.6 %" is a sampled value below
-    this maximum); the loss falls on both sides."""
+    by 9.81 % (1 - F_exact/F_capped, the mpmath area integral); the loss falls on both
+    sides. models/voxtel2018.toml quotes this figure."""
     loss, w2 = _max_overstatement(2.3, 2.3 * math.cos(math.radians(30)))
     assert math.sqrt(w2) / 0.5e-3 == pytest.approx(2415.0, abs=1.0)
     assert loss == pytest.approx(0.09814, abs=1e-5) and loss >= 0.096
@@ -205,6 +205,8 @@ def test_capped_overstates_voxtel_tilted_square_by_9_6_percent():
     exact = np.exp(np.asarray(rect_jit(a, b, jnp.log(jnp.asarray(ws**2)))))
     capped = np.minimum(1.0, 4 * a * b / (math.pi * ws**2))
     assert np.max(1 - exact / capped) <= loss + 1e-12
+    comment = (MODELS / "voxtel2018.toml").read_text(encoding="utf-8")
+    assert f"up to {100 * loss:.2f} %" in comment
 
 
 def test_capped_overstates_oblong_2p3_by_0p5_by_49_percent():
@@ -231,9 +233,12 @@ def _doc(**tx):
 def test_scene_option_and_defaults():
     """New flat-top scenes get the exact overlap; the bundled Voxtel scene keeps V's
     capped form; flat_top_cap = false (K(12)) implies capped; exact with no cap is an
-    error; a Gaussian beam takes neither key."""
-    assert lrfcal.parse_scene(_doc()).config.flat_top_overlap == "exact"
-    assert "flat_top_overlap:exact" in lrfcal.parse_scene(_doc()).effects
+    error; a Gaussian beam takes neither key. The default is announced
+    (FlatTopOverlapWarning, tests/test_scene.py)."""
+    with pytest.warns(lrfcal.FlatTopOverlapWarning, match="flat_top_overlap"):
+        default = lrfcal.parse_scene(_doc())
+    assert default.config.flat_top_overlap == "exact"
+    assert "flat_top_overlap:exact" in default.effects
     vox = lrfcal.load_scene(MODELS / "voxtel2018.toml")
     assert vox.config.flat_top_overlap == "capped" and "flat_top_overlap:capped" in vox.effects
     assert lrfcal.parse_scene(_doc(flat_top_cap=False)).config.flat_top_overlap == "capped"

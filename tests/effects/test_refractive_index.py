@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mpmath
 import numpy as np
 import pytest
 from conftest import MODELS
@@ -155,15 +156,34 @@ def _doc(atm):
 WEATHER = {"temperature_C": 20.0, "pressure_kPa": 101.325, "relative_humidity": 0.5}
 
 
+@pytest.mark.parametrize("kind", ["group", "phase", None])
 @pytest.mark.parametrize("model", ["ciddor", "edlen"])
-def test_scene_weather_sets_the_refractive_index(model):
+def test_scene_weather_sets_the_refractive_index(model, kind):
     """The weather keys set params["refractive_index"] at load, so V(26)'s reported
-    range factor (inference/observation.py) works unchanged."""
-    s = lrfcal.parse_scene(_doc({**WEATHER, "co2_ppm": 450, "refractive_index_model": model}))
-    assert s.config.refraction and f"refractive_index({model})" in s.effects
-    want = n_at(1534, 20, 101.325, 50, model)
+    range factor (inference/observation.py) works unchanged: the group index by default
+    (a pulse's time of flight), the phase index with refractive_index_kind = "phase"."""
+    atm = {**WEATHER, "co2_ppm": 450, "refractive_index_model": model}
+    if kind is not None:
+        atm["refractive_index_kind"] = kind
+    s = lrfcal.parse_scene(_doc(atm))
+    kind = kind or "group"
+    assert s.config.refraction and f"refractive_index({model},{kind})" in s.effects
+    phase = n_at(1534, 20, 101.325, 50, model)
+    group = float(air_group_index(1534e-9, 20.0, 101325.0, 0.5, model=model))
+    want = group if kind == "group" else phase
     assert float(s.params["refractive_index"]) == pytest.approx(want, abs=1e-15)
     assert float(reported_range_factor(s)) == pytest.approx(want, abs=1e-15)
+    assert s.config.refractive_index_kind == kind
+    assert s.config.weather_indices == pytest.approx((phase, group), abs=1e-15)
+
+
+def test_scene_group_index_moves_the_reported_range_1p3_mm_per_km():
+    """Group against phase: the reported range differs by (n_g - n)/n_assumed, 1.295e-6
+    at 1534 nm (mpmath, test_group_minus_phase_at_1534nm_is_1p295_ppm)."""
+    g = lrfcal.parse_scene(_doc(WEATHER))
+    p = lrfcal.parse_scene(_doc({**WEATHER, "refractive_index_kind": "phase"}))
+    diff = float(reported_range_factor(g)) - float(reported_range_factor(p))
+    assert diff == pytest.approx(1.295e-6, abs=0.0005e-6)
 
 
 def test_scene_constant_still_works_and_weather_absent_is_pruned():
@@ -184,6 +204,9 @@ def test_scene_constant_still_works_and_weather_absent_is_pruned():
         ({**WEATHER, "relative_humidity": 50.0}, "relative_humidity"),  # percent typed
         ({**WEATHER, "refractive_index_model": "magic"}, "refractive_index_model"),
         ({"refractive_index_model": "ciddor"}, "temperature_C"),
+        ({**WEATHER, "refractive_index_kind": "both"}, "refractive_index_kind"),
+        ({"refractive_index": V_N, "refractive_index_kind": "group"}, "refractive_index_kind"),
+        ({"refractive_index_kind": "phase"}, "refractive_index_kind"),
     ],
 )
 def test_scene_weather_errors(atm, key):
@@ -196,3 +219,91 @@ def test_scene_weather_needs_wavelength():
     del doc["transmitter"]["wavelength_nm"]
     with pytest.raises(SceneError, match="wavelength_nm"):
         lrfcal.parse_scene(doc)
+
+
+# ------------------------------------------------------------ group index, mpmath
+def _mp_ciddor_refractivity(lam_um, t_c, p_pa, h, x_co2=450):
+    """n - 1 by Ciddor (1996), written out in mpmath from NIST EMT Appendix A (the
+    IAPWS-IF97 saturation pressure over water), independently of lrfcal's code."""
+    mp = mpmath.mp
+    lam, t, p, h, x = (mp.mpf(v) for v in (lam_um, t_c, p_pa, h, x_co2))
+    T = t + mp.mpf("273.15")
+    k = [mp.mpf(v) for v in ("1167.05214528", "-724213.167032", "-17.0738469401",
+                             "12020.8247025", "-3232555.03223", "14.9151086135",
+                             "-4823.26573616", "405113.405421", "-0.238555575678",
+                             "650.175348448")]  # fmt: skip
+    om = T + k[8] / (T - k[9])
+    a = om**2 + k[0] * om + k[1]
+    b = k[2] * om**2 + k[3] * om + k[4]
+    c = k[5] * om**2 + k[6] * om + k[7]
+    p_sv = mp.mpf(10) ** 6 * (2 * c / (-b + mp.sqrt(b**2 - 4 * a * c))) ** 4
+    s = 1 / lam**2
+    r_as = mp.mpf(5792105) / (mp.mpf("238.0185") - s) + mp.mpf(167917) / (mp.mpf("57.362") - s)
+    r_as = r_as / mp.mpf(10) ** 8
+    w0, w1, w2, w3 = (mp.mpf(v) for v in ("295.235", "2.6422", "-0.032380", "0.004028"))
+    r_vs = mp.mpf("1.022e-8") * (w0 + w1 * s + w2 * s**2 + w3 * s**3)
+    m_a = mp.mpf("0.0289635") + mp.mpf("1.2011e-8") * (x - 400)
+    r_axs = r_as * (1 + mp.mpf("5.34e-7") * (x - 450))
+    f = mp.mpf("1.00062") + mp.mpf("3.14e-8") * p + mp.mpf("5.6e-7") * t**2
+    x_v = h * f * p_sv / p
+    a0, a1, a2 = mp.mpf("1.58123e-6"), mp.mpf("-2.9331e-8"), mp.mpf("1.1043e-10")
+    b0, b1 = mp.mpf("5.707e-6"), mp.mpf("-2.051e-8")
+    c0, c1 = mp.mpf("1.9898e-4"), mp.mpf("-2.376e-6")
+    d, e = mp.mpf("1.83e-11"), mp.mpf("-0.765e-8")
+    pt = p / T
+    z = 1 - pt * (a0 + a1 * t + a2 * t**2 + (b0 + b1 * t) * x_v + (c0 + c1 * t) * x_v**2)
+    z = z + pt**2 * (d + e * x_v**2)
+    R, m_v = mp.mpf("8.314510"), mp.mpf("0.018015")
+    rho_axs = mp.mpf(101325) * m_a / (mp.mpf("0.9995922115") * R * mp.mpf("288.15"))
+    rho_v = x_v * p * m_v / (z * R * T)
+    rho_a = (1 - x_v) * p * m_a / (z * R * T)
+    return rho_a / rho_axs * r_axs + rho_v / mp.mpf("0.00985938") * r_vs
+
+
+def _mp_group_index(lam_nm, t_c, p_pa, h):
+    """(n - 1, n_g - 1), n_g = n - λ dn/dλ: a central difference of the mpmath Ciddor
+    phase formula at 50 digits (step 1e-12 µm: truncation ~1e-26, round-off ~1e-38)."""
+    with mpmath.workdps(50):
+        lam = mpmath.mpf(lam_nm) / 1000
+        step = mpmath.mpf("1e-12")
+        nm1 = _mp_ciddor_refractivity(lam, t_c, p_pa, h)
+        up = _mp_ciddor_refractivity(lam + step, t_c, p_pa, h)
+        dn = _mp_ciddor_refractivity(lam - step, t_c, p_pa, h)
+        return float(nm1), float(nm1 - lam * (up - dn) / (2 * step))
+
+
+def test_mpmath_ciddor_reproduces_nist_table1():
+    """The mpmath Ciddor above is itself checked against NIST EMT Table 1 (to 1e-9)."""
+    for t, rh, p, lam, n_c, _ in NIST_TABLE1:
+        if t < 0:
+            continue  # the mpmath version has the over-water p_sv only
+        with mpmath.workdps(30):
+            nm1 = float(_mp_ciddor_refractivity(mpmath.mpf(lam) / 1000, t, p * 1e3, rh / 100))
+        assert abs(1 + nm1 - n_c) <= NIST_TOL
+
+
+@pytest.mark.parametrize(
+    "lam_nm, t, p_kpa, rh",
+    [(1534, 20, 101.325, 0.5), (905, 0, 80, 1.0), (1550, 40, 110, 0.0), (633, 20, 101.325, 0)],
+)
+def test_group_index_against_mpmath(lam_nm, t, p_kpa, rh):
+    """n_g - 1 (float64 complex step at load, jax jvp when traced) equals the 50-digit
+    central difference of an independent Ciddor to the round-off of n_g itself (float64
+    spacing at 1 is 2.2e-16, i.e. ~1e-12 of n_g - 1; measured worst 7.7e-13, 633 nm)."""
+    nm1, ngm1 = _mp_group_index(lam_nm, t, p_kpa * 1e3, rh)
+    args = (lam_nm * 1e-9, float(t), p_kpa * 1e3, float(rh))
+    ng_np = air_group_index(*args)  # Python floats: the NumPy float64 path
+    assert isinstance(ng_np, float | np.floating)
+    ng_jax = float(air_group_index(*(jnp.float64(a) for a in args)))
+    for ng in (ng_np, ng_jax):
+        assert ng - 1 == pytest.approx(ngm1, rel=1e-12, abs=2e-16)
+    assert ngm1 > nm1  # normal dispersion: the group index is the larger
+
+
+def test_group_minus_phase_at_1534nm_is_1p295_ppm():
+    """At V's conditions (1534 nm, 20 °C, 101.325 kPa, 50 % RH) n_g - n = 1.295e-6
+    (mpmath): 1.3 mm per km of range."""
+    nm1, ngm1 = _mp_group_index(1534, 20, 101325.0, 0.5)
+    assert ngm1 - nm1 == pytest.approx(1.295e-6, abs=0.0005e-6)
+    got = air_group_index(1534e-9, 20.0, 101325.0, 0.5) - n_at(1534, 20, 101.325, 50)
+    assert got == pytest.approx(ngm1 - nm1, abs=1e-15)

@@ -304,7 +304,8 @@ def test_censored_only_and_trial_only_data(ref, simulated, which):
     for v in ("C", "rho", "cos_phi", "alpha_per_km", "log_identified"):
         assert np.all(np.isfinite(post[v].values)), v
     assert ("sigma_obs" in post.data_vars) == (which == "censored")
-    ll = dt["log_likelihood"]["censored" if which == "censored" else "detections"]
+    ll = dt["log_likelihood"]["censored_range_m" if which == "censored" else "detections"]
+    assert ll.dims == ("chain", "draw", which) and ll.sizes[which] == obs.n
     assert np.all(np.isfinite(ll.values))
     x = _flat(dt, "log_identified")[:, 0]
     # the data speak: the identified product is well inside its prior range

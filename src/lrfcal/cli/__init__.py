@@ -1,7 +1,9 @@
 """The ``lrfcal`` command line.
 
 A user's mistake gives one line naming the file, field or row, and exit status 2; no
-traceback.
+traceback (every lrfcal error derives from lrfcal.errors.LrfcalError and carries its exit
+status). A system failure (a full disk, a file-size limit, a full or closed standard
+output) is one line and exit 1; Ctrl-C 130, SIGTERM 143, from the first instant of main().
 
 One module per command (``lrfcal/cli/<command>.py``), each with ``PATHS`` (its output-path
 rules, lrfcal.cli.paths), ``add_parser(sub)`` and ``run(args)``; build_parser finds them.
@@ -17,9 +19,20 @@ import sys
 
 from lrfcal.cli.common import EXIT_USER, UserError, one_line
 from lrfcal.cli.paths import PATH_RULES, check_paths, output_files
-from lrfcal.range_report import range_report
+from lrfcal.errors import LrfcalError
 
+# Nothing here imports JAX or numpy at module import: the console script imports this
+# module, and main() must install its signal handling before anything slow starts.
 __all__ = ["main", "build_parser", "check_paths", "one_line", "range_report", "UserError"]
+
+
+def __getattr__(name: str):
+    if name == "range_report":  # re-exported; it imports JAX, so on first use
+        from lrfcal.range_report import range_report
+
+        return range_report
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 #: The commands in the order ``lrfcal -h`` lists them; any other command module found in
 #: the package follows, alphabetically.
@@ -61,58 +74,158 @@ def _on_sigterm(signum, frame):
     raise _Terminated()
 
 
+class _StdoutError(BaseException):
+    """Standard output could not be written (a closed pipe, a full disk)."""
+
+    def __init__(self, error: OSError) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
+class _Stdout:
+    """sys.stdout while a command runs: a failed write or flush is a _StdoutError, so
+    main() can tell it from any other OSError."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except OSError as e:
+            raise _StdoutError(e) from e
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as e:
+            raise _StdoutError(e) from e
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+EXIT_FAILED = 1  # the system failed (a full disk, a closed pipe): not the user's input
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 EXIT_TERMINATED = 143  # 128 + SIGTERM
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one ``lrfcal`` command; returns its exit status (README, "Command line")."""
     import signal
     import threading
 
-    args = build_parser().parse_args(argv)
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    old_term = None
+    # First of all, before any slow import: during start-up (loading JAX, parsing the
+    # arguments; nothing is written yet) Ctrl-C and SIGTERM end the process at once with
+    # their one line, wherever the signal lands (a KeyboardInterrupt raised inside a
+    # library's finalizer would be printed and swallowed). Once the command runs they
+    # raise, so that atomic writers remove their temporary file. A SIGINT the parent
+    # chose to ignore (a background job) stays ignored.
+    handlers = {}
     if threading.current_thread() is threading.main_thread():
-        old_term = signal.signal(signal.SIGTERM, _on_sigterm)
+        handlers = _install(
+            {
+                signal.SIGINT: _exit_now(EXIT_INTERRUPTED, "interrupted (Ctrl-C)"),
+                signal.SIGTERM: _exit_now(EXIT_TERMINATED, "terminated (SIGTERM)"),
+            }
+        )
+    stdout = sys.stdout
+    sys.stdout = _Stdout(stdout)
+    args = None
     try:
-        return _run(args)
+        args = build_parser().parse_args(argv)
+        if handlers:
+            _install({signal.SIGINT: signal.default_int_handler, signal.SIGTERM: _on_sigterm})
+        os.environ.setdefault("MPLBACKEND", "Agg")
+        status = _run(args)
+        sys.stdout.flush()
+        return status
     except KeyboardInterrupt:
         print(_stopped("interrupted (Ctrl-C)", args), file=sys.stderr)
         return EXIT_INTERRUPTED
     except _Terminated:
         print(_stopped("terminated (SIGTERM)", args), file=sys.stderr)
         return EXIT_TERMINATED
+    except _StdoutError as e:
+        _silence(stdout)
+        if not isinstance(e.error, BrokenPipeError):  # | head: the reader left; quiet
+            reason = os.strerror(e.error.errno).lower() if e.error.errno else str(e.error)
+            print(f"error: {_prog(args)}: {reason} writing standard output", file=sys.stderr)
+        return EXIT_FAILED
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        sys.stdout = stdout
+        for signum, old in handlers.items():
+            signal.signal(signum, old)
+
+
+def _install(new: dict) -> dict:
+    """Set the handlers in ``new`` (leaving an ignored signal ignored); the old ones."""
+    import signal
+
+    old = {}
+    for signum, handler in new.items():
+        current = signal.getsignal(signum)
+        if current is signal.SIG_IGN:
+            continue
+        old[signum] = signal.signal(signum, handler)
+    return old
+
+
+def _exit_now(status: int, what: str):
+    """A start-up signal handler: the one line, then exit ``status`` at once."""
+
+    def handler(signum, frame):
+        try:
+            sys.stderr.write(f"error: lrfcal: {what}\n")
+            sys.stderr.flush()
+        finally:
+            os._exit(status)
+
+    return handler
+
+
+def _silence(stream) -> None:
+    """After a failed write to standard output: point its file descriptor at /dev/null,
+    so that the flush at interpreter exit does not fail a second time (the recipe of
+    Python's signal documentation, "Note on SIGPIPE")."""
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        return  # not a real file (a test's capture)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
+def _prog(args) -> str:
+    return f"lrfcal {args.cmd}" if args is not None else "lrfcal"
 
 
 def _stopped(what: str, args) -> str:
-    outs = [str(p) for _f, p in output_files(args)]
+    outs = [str(p) for _f, p in output_files(args)] if args is not None else []
     kept = f"; {', '.join(outs)} left as before" if outs else ""
-    return f"error: lrfcal {args.cmd}: {what}{kept}"
+    return f"error: {_prog(args)}: {what}{kept}"
+
+
+#: OSErrors on an input the user named (exit 2); any other with a file name is exit 1.
+_INPUT_ERRORS = (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
 
 
 def _run(args) -> int:
-    from lrfcal.data import ObservationError
-    from lrfcal.errors import ForecastError
-    from lrfcal.inference.model import CalibrationError
-    from lrfcal.inference.priors import PriorError
-    from lrfcal.provenance import SceneMismatchError
-    from lrfcal.scene import SceneError
-
     try:
         check_paths(args)
         return args.func(args)
-    except (
-        UserError,
-        SceneError,
-        ObservationError,
-        PriorError,
-        CalibrationError,
-        ForecastError,
-        SceneMismatchError,
-        FileNotFoundError,
-    ) as e:
+    except LrfcalError as e:  # every lrfcal error, UserError included (lrfcal.errors)
+        print(f"error: {one_line(str(e))}", file=sys.stderr)
+        return e.exit_status
+    except FileNotFoundError as e:
         print(f"error: {one_line(str(e))}", file=sys.stderr)
         return EXIT_USER
+    except OSError as e:
+        if not e.filename:
+            raise  # not about a file: a bug, shown as one
+        where = f"{e.filename}: {e.strerror or type(e).__name__}"
+        print(f"error: {one_line(where)}", file=sys.stderr)
+        return EXIT_USER if isinstance(e, _INPUT_ERRORS) else EXIT_FAILED

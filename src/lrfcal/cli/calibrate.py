@@ -7,6 +7,7 @@ import sys
 from lrfcal.cli.common import (
     UserError,
     int_at_least,
+    seed_arg,
     setup_jax,
 )
 
@@ -19,6 +20,10 @@ def run(args) -> int:
         raise UserError(f"--chains: the {args.sampler} sampler has no chains")
     if args.walkers is not None and args.sampler != "emcee":
         raise UserError("--walkers: only the emcee sampler has walkers")
+    from lrfcal.inference.calibrate import MAX_CHAINS  # before one device per chain
+
+    if chains is not None and chains > MAX_CHAINS:
+        raise UserError(f"--chains: at most {MAX_CHAINS}, got {chains}")
     setup_jax(devices=(chains or 4) if args.sampler == "nuts" else 1)
     import lrfcal
     from lrfcal.data import load_observations
@@ -77,7 +82,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--draws", type=int_at_least(1), default=1000)
     p.add_argument("--warmup", type=int_at_least(0), default=500)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg(), default=0, help="0 <= seed < 2**32")
     p.add_argument(
         "--newton-steps",
         type=int,
@@ -87,7 +92,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--pointwise-draws",
-        type=int,
+        type=int_at_least(1),
         default=None,
         help="draws per chain kept in the per-row groups (default: all while rows x draws "
         "<= 4e6, else evenly thinned)",

@@ -9,10 +9,12 @@ import os
 import sys
 from pathlib import Path
 
+from lrfcal.errors import LrfcalError
+
 EXIT_USER = 2
 
 
-class UserError(Exception):
+class UserError(LrfcalError):
     """A user's mistake: main() prints it as one line and exits 2."""
 
 
@@ -26,6 +28,23 @@ def setup_jax(devices: int = 1) -> None:
 
     jax.config.update("jax_enable_x64", True)
     persistent_compile_cache(jax)
+    check_platform(jax)
+
+
+def check_platform(jax) -> None:
+    """Start the JAX backend now: a platform it cannot start (``JAX_PLATFORMS=cuda`` on a
+    machine without a GPU, where JAX raises a bare AssertionError) is one line naming the
+    setting and the way back to the CPU, exit 2."""
+    try:
+        jax.devices()
+    except (RuntimeError, AssertionError) as e:
+        wanted = jax.config.jax_platforms or os.environ.get("JAX_PLATFORMS", "")
+        setting = f"JAX_PLATFORMS={wanted}: " if wanted else ""
+        detail = f" ({one_line(str(e), 200)})" if str(e).strip() else ""
+        raise UserError(
+            f"{setting}the JAX platform {wanted or 'default'!r} is not available on this "
+            f"machine{detail}; choose the CPU with JAX_PLATFORMS=cpu"
+        ) from None
 
 
 #: Programs that take longer than this to compile are kept in the persistent cache.
@@ -67,6 +86,63 @@ def positive(name):
             raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
         return v
 
+    return conv
+
+
+def bounded_int(name: str, lo: int | None = None, hi: int | None = None, why: str = ""):
+    """argparse type: an integer in [lo, hi] (either end open when None); anything else
+    is a usage error, one line before any work: argparse names the flag, the message the
+    range. ``name`` names the converter (argparse shows it for a bad value of unknown
+    kind); ``why`` says where the range comes from."""
+    if lo is not None and hi is not None:
+        allowed = f"an integer from {lo} to {hi}"
+    elif lo is not None:
+        allowed = f"an integer >= {lo}"
+    elif hi is not None:
+        allowed = f"an integer <= {hi}"
+    else:
+        allowed = "an integer"
+    note = f"; {why}" if why else ""
+
+    def conv(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"not an integer: {text!r} (expected {allowed}{note})"
+            ) from None
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            shown = text if len(text) <= 30 else text[:27] + "..."
+            raise argparse.ArgumentTypeError(f"must be {allowed}{note}, got {shown}")
+        return v
+
+    conv.__name__ = name  # argparse names the type in some messages
+    return conv
+
+
+#: The largest ``--seed``: numpy's RandomState (emcee's generator) takes 0 <= seed < 2**32;
+#: JAX's PRNGKey and numpy's default_rng take every seed in that range.
+SEED_MAX = 2**32 - 1
+
+
+def seed_arg(name: str = "--seed"):
+    """argparse type of a ``--seed``: 0 <= seed < 2**32 (:data:`SEED_MAX`)."""
+    return bounded_int(name, 0, SEED_MAX, "0 <= seed < 2**32")
+
+
+def finite_at_least(name: str, lo: float = 0.0):
+    """argparse type: a finite number >= lo (``nan``, ``inf`` and less are refused)."""
+
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(v) and v >= lo):
+            raise argparse.ArgumentTypeError(f"must be finite and >= {lo:g}, got {text}")
+        return v
+
+    conv.__name__ = name
     return conv
 
 
@@ -116,6 +192,29 @@ def check_scene(posterior, scene, posterior_path, *, strict: bool) -> None:
             print(f"warning: {posterior_path}: {w.message}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+def check_gate(posterior, posterior_path, *, strict: bool) -> dict[str, str]:
+    """The posterior's diagnostics gate (R-hat, ESS, divergences, E-BFMI;
+    lrfcal.inference.diagnostics): one 'warning:' line on stderr naming the failed
+    checks, a UserError under ``strict``. Returns ``{"posterior_gate": status}`` for the
+    output's attributes (design, forecast, plan and compare record it)."""
+    from lrfcal.inference.diagnostics import gate_status
+
+    status = gate_status(posterior)
+    if status.startswith("failed"):
+        msg = (
+            f"{posterior_path}: the posterior failed its diagnostics gate "
+            f"({status.removeprefix('failed: ')})"
+        )
+        if strict:
+            raise UserError(f"{msg} (--strict)")
+        print(
+            f"warning: {msg}; its draws may not be a posterior sample, nor the answers "
+            "below (calibrate with more draws; --strict refuses)",
+            file=sys.stderr,
+        )
+    return {"posterior_gate": status}
 
 
 def forecast_provenance(posterior, scene, posterior_path) -> dict:

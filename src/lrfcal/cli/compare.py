@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 import warnings
 
-from lrfcal.cli.common import UserError, setup_jax
+from lrfcal.cli.common import UserError, check_gate, setup_jax
 from lrfcal.cli.paths import FIGURE
 
 # the inputs are a list (positional ``posteriors``, nargs="+"): lrfcal.cli.paths checks
@@ -23,6 +23,7 @@ def run(args) -> int:
         compare,
         plot_compare,
     )
+    from lrfcal.inference.calibrate_io import read_posterior
 
     names = None
     if args.names is not None:
@@ -33,14 +34,20 @@ def run(args) -> int:
         warnings.simplefilter("always", ParetoKWarning)
         warnings.simplefilter("always", DataPathWarning)
         table = compare(args.posteriors, names=names)
+    gates = [
+        f"{path}: {check_gate(read_posterior(path), path, strict=args.strict)['posterior_gate']}"
+        for path in args.posteriors
+    ]
     for w in caught:
         if issubclass(w.category, (ParetoKWarning, DataPathWarning)):
             print(f"warning: {w.message}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    print(table.to_string(float_format=lambda x: f"{x:.3g}"))
+    print(table.drop(columns="gate").to_string(float_format=lambda x: f"{x:.3g}"))
+    print(rows_line(table))
     if args.out:
-        header = "# lrfcal compare: " + " ".join(str(p) for p in args.posteriors) + "\n"
+        header = "# lrfcal compare: " + " ".join(str(p) for p in args.posteriors)
+        header += "; posterior gate " + "; ".join(gates) + "\n"
         atomic_text(args.out, header + table.to_csv())
         print(f"\nwrote {args.out}")
     if args.plot:
@@ -51,10 +58,24 @@ def run(args) -> int:
     return 0
 
 
+def rows_line(table) -> str:
+    """How many rows of each kind the elpd of every model sums over, in words."""
+    kinds = ("point", "censored", "trial")
+    counts = {tuple(int(r[f"n_{k}"]) for k in kinds) for _, r in table.iterrows()}
+    said = [", ".join(f"{n} {k}" for n, k in zip(c, kinds, strict=True)) for c in sorted(counts)]
+    total = " / ".join(str(sum(c)) for c in sorted(counts))
+    return f"rows used by PSIS-LOO: {' | '.join(said)} ({total} rows)"
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("compare", help="rank calibrations of the same data by PSIS-LOO (arviz)")
     p.add_argument("posteriors", nargs="+", help="posterior .nc files from lrfcal calibrate")
     p.add_argument("--names", help="model names, comma separated (default: file stems)")
     p.add_argument("--out", help="comparison table, F.csv")
     p.add_argument("--plot", help="elpd figure, e.g. F.png")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a posterior that failed its diagnostics gate is an error, not a warning",
+    )
     p.set_defaults(func=run)

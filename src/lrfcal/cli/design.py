@@ -7,7 +7,14 @@ import json
 import math
 from pathlib import Path
 
-from lrfcal.cli.common import UserError, check_scene, forecast_provenance, int_at_least, setup_jax
+from lrfcal.cli.common import (
+    UserError,
+    check_gate,
+    check_scene,
+    forecast_provenance,
+    int_at_least,
+    setup_jax,
+)
 from lrfcal.cli.paths import FIGURE
 from lrfcal.schema import RANGE_UNITS
 
@@ -36,6 +43,13 @@ def parse_vary(item: str) -> tuple[str, tuple[float, float]]:
     except SceneError as e:
         raise UserError(f"--vary {item!r}: {e}") from None
     return field, (lo, hi)
+
+
+def field_unit(field: str) -> str:
+    """A scene field's file unit (lrfcal.decisions.design.field_unit)."""
+    from lrfcal.decisions.design import field_unit as unit
+
+    return unit(field)
 
 
 def format_design(ds) -> str:
@@ -80,9 +94,18 @@ def format_design(ds) -> str:
         f"{mq}{uname}; draws meeting the bound {float(ds.fraction_meeting):.1%}"
     )
     if st == "root":
-        per = "km" if unit == "m" else "unit of P_d"
-        lines.append(f"d {f} / d required = {float(ds.d_design_d_required) / scale:.4g} per {per}")
+        col, per = _gradient_column(ds)
+        value = float(ds.d_design_d_required) / scale
+        lines.append(f"d {f} / d required = {value:.4g} {field_unit(f)} per {per} ({col})")
     return "\n".join(lines)
+
+
+def _gradient_column(ds) -> tuple[str, str]:
+    """(the table's column of dx*/db, the unit of the bound it is per): per km of a
+    range requirement (the Dataset's variable is per m), per 1 of a P_d one."""
+    if ds.attrs["bound_unit"] == "m":
+        return "d_design_d_required_per_km", "km"
+    return "d_design_d_required_per_unit_pd", "unit of P_d"
 
 
 def design_table(ds):
@@ -98,21 +121,26 @@ def design_table(ds):
     cols[ds.attrs["solved_field"]] = d.design_value.values
     for k in ("met", "status", "sense", "credible_value"):
         cols[k] = d[k].values
-    cols |= q | {k: d[k].values for k in ("fraction_meeting", "d_design_d_required")}
+    cols |= q | {"fraction_meeting": d["fraction_meeting"].values}
+    col, _ = _gradient_column(ds)
+    scale = RANGE_UNITS["km"] if ds.attrs["bound_unit"] == "m" else 1.0
+    cols[col] = d["d_design_d_required"].values * scale
     return pd.DataFrame(cols)
 
 
 def _write(ds, out: Path) -> None:
-    from lrfcal._io import atomic_text, atomic_write
+    from lrfcal._io import atomic_netcdf, atomic_text
 
     if out.suffix.lower() == ".nc":
-        atomic_write(out, lambda tmp: ds.to_netcdf(tmp))
+        atomic_netcdf(out, ds)
         return
     a = ds.attrs
     head = (
         f"# lrfcal design: requirement {a['requirement']!r}; vary {a['vary']}; conditions "
         f"{a['conditions']}; scene {a['scene_name']} sha256 {a['scene_sha256']}; posterior "
-        f"{a['posterior_path']}; credible_value and margins in {a['bound_unit']}\n"
+        f"{a['posterior_path']}; posterior gate {a.get('posterior_gate', 'n/a')}; "
+        f"credible_value and margins in {a['bound_unit']}; {_gradient_column(ds)[0]} in "
+        f"{field_unit(a['solved_field'])} per {_gradient_column(ds)[1]}\n"
     )
     atomic_text(out, head + design_table(ds).to_csv(index=False))
 
@@ -171,6 +199,7 @@ def run(args) -> int:
         **cond,
     )
     ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    ds.attrs.update(check_gate(posterior, args.posterior, strict=args.strict))
     print(format_design(ds))
     if args.out:
         _write(ds, Path(args.out))
@@ -210,5 +239,9 @@ def add_parser(sub) -> None:
     p.add_argument("--newton-steps", type=int, help="R_max / R_p solver steps")
     p.add_argument("--out", help="F.csv (one row per answer) or F.nc (the whole Dataset)")
     p.add_argument("--plot", help="figure, e.g. F.png")
-    p.add_argument("--strict", action="store_true", help="a different --scene is an error")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a different --scene, or a posterior that failed its diagnostics gate, is an error",
+    )
     p.set_defaults(func=run)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
+    check_gate,
     check_scene,
     flag,
     float_list,
@@ -163,6 +165,7 @@ def run(args) -> int:
         **overrides,
     )
     ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    ds.attrs.update(check_gate(posterior, args.posterior, strict=args.strict))
     print(format_forecast(ds))
     if out is not None:
         write_forecast(ds, out)
@@ -204,6 +207,9 @@ def _run_availability(args, posterior, scene, ranges, group, knobs, overrides) -
         **overrides,
     )
     ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    ds.attrs.update(check_gate(posterior, args.posterior, strict=args.strict))
+    if ds.attrs.get("orientation_caveat"):
+        print(f"warning: --climatology: {ds.attrs['orientation_caveat']}", file=sys.stderr)
     print(format_availability(ds))
     if args.out:
         write_availability(ds, args.out)
@@ -246,7 +252,8 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--strict",
         action="store_true",
-        help="a --scene that is not the calibrated scene is an error, not a warning",
+        help="a --scene that is not the calibrated scene, or a posterior that failed its "
+        "diagnostics gate, is an error, not a warning",
     )
     p.add_argument(
         "--climatology",

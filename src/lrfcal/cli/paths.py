@@ -5,7 +5,9 @@
 * a file output has the suffix of the format written, and its folder must exist and be
   writable (it is not created: a mistyped folder is an error, not a new folder);
 * a folder output (sbc, bench, demo --out DIR) is created with its parents; the nearest
-  existing folder above it must be writable.
+  existing folder above it must be writable;
+* no file the command writes (side files such as simulate's ``.truth.json`` and the files
+  inside a folder output included) is an existing folder.
 
 Each command module declares ``PATHS = (input flags, file outputs (flag, suffixes or
 None), folder output flag, files written into that folder)``. An input flag may hold a
@@ -145,6 +147,12 @@ def check_paths(args) -> None:
         why = probe_writable(top)
         if why:
             raise UserError(f"{flag(folder)}: {d}: cannot write in {top} ({why})")
+    for oflag, opath in output_files(args):  # side files and the files inside a folder
+        if opath.is_dir():
+            raise UserError(
+                f"{oflag}: {opath} is a folder, where lrfcal {args.cmd} writes a file "
+                "(move it away or choose another output name)"
+            )
 
 
 FORMATS = {".nc": "netCDF", ".csv": "CSV", ".html": "HTML", ".htm": "HTML"}

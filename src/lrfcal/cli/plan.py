@@ -3,7 +3,14 @@ target and candidate-file syntax in lrfcal.decisions.target)."""
 
 from __future__ import annotations
 
-from lrfcal.cli.common import UserError, check_scene, forecast_provenance, int_at_least, setup_jax
+from lrfcal.cli.common import (
+    UserError,
+    check_gate,
+    check_scene,
+    forecast_provenance,
+    int_at_least,
+    setup_jax,
+)
 from lrfcal.cli.paths import FIGURE
 
 PATHS = (
@@ -42,6 +49,7 @@ def run(args) -> int:
         seed=args.seed,
     )
     ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
+    ds.attrs.update(check_gate(posterior, args.posterior, strict=args.strict))
     print(format_plan(ds, args.top))
     if args.out:
         write_plan(ds, args.out)
@@ -65,7 +73,8 @@ def add_parser(sub) -> None:
         required=True,
         metavar="FILE.csv",
         help="candidate rows: observation CSV without observed values (point: no range; "
-        "trial: range_m + shots), group columns and scene-field overrides",
+        "trial: range_m + shots), group columns and scene-field overrides; a new condition: "
+        "condition empty or new, visibility_km or extinction_per_km filled",
     )
     p.add_argument(
         "--target",
@@ -92,5 +101,9 @@ def add_parser(sub) -> None:
     p.add_argument("--top", type=int_at_least(1), metavar="K", help="print/plot the best K")
     p.add_argument("--out", help="F.csv (the ranked table) or F.nc (the whole Dataset)")
     p.add_argument("--plot", help="ranked bar chart, e.g. F.png")
-    p.add_argument("--strict", action="store_true", help="a different --scene is an error")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a different --scene, or a posterior that failed its diagnostics gate, is an error",
+    )
     p.set_defaults(func=run)

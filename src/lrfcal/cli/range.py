@@ -9,6 +9,7 @@ from lrfcal.cli.common import (
     setup_jax,
 )
 from lrfcal.range_report import range_report
+from lrfcal.rmax import DEFAULT_NEWTON_STEPS
 
 __all__ = ["PATHS", "add_parser", "range_report", "run"]
 
@@ -18,8 +19,13 @@ PATHS = (("scene",), (), None, ())
 def run(args) -> int:
     if args.pd is not None and not 0.0 < args.pd < 1.0:
         raise UserError(f"--pd: must be in (0, 1), got {args.pd}")
-    if args.newton_steps is not None and args.newton_steps < 1:
-        raise UserError(f"--newton-steps: must be >= 1, got {args.newton_steps}")
+    if args.newton_steps is not None:
+        from lrfcal.rmax import check_newton_steps
+
+        try:
+            check_newton_steps(args.newton_steps)
+        except ValueError as e:
+            raise UserError(f"--{e}".replace("newton_steps", "newton-steps", 1)) from None
     setup_jax()
 
     scene = scene_with_atmosphere(args)
@@ -34,5 +40,9 @@ def add_parser(sub) -> None:
     g.add_argument("--extinction-per-km", type=positive("--extinction-per-km"))
     g.add_argument("--visibility-km", type=positive("--visibility-km"))
     p.add_argument("--pd", type=float, default=None, help="also R where P_d = p")
-    p.add_argument("--newton-steps", type=int, help="R_max solver steps (default: the solver's, 6)")
+    p.add_argument(
+        "--newton-steps",
+        type=int,
+        help=f"R_max solver steps (default: the solver's, {DEFAULT_NEWTON_STEPS})",
+    )
     p.set_defaults(func=run)

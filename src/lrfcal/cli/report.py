@@ -7,6 +7,7 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
+    int_at_least,
 )
 
 PATHS = (("posterior", "scene", "data", "priors"), (("out", (".html", ".htm")),), None, ())
@@ -21,12 +22,16 @@ def run(args) -> int:
     from lrfcal.inference.calibrate import read_posterior
 
     try:  # before the notebook starts: a bad input is exit 2 naming it, not a failed cell
-        read_posterior(post)
+        dt = read_posterior(post)
     except ValueError as e:
         raise UserError(str(e)) from None
     for flag, val in (("--scene", args.scene), ("--data", args.data), ("--priors", args.priors)):
         if val and not Path(val).exists():
             raise UserError(f"{flag}: {val}: no such file")
+    from lrfcal.provenance import check_posterior_data
+
+    if args.data and (warning := check_posterior_data(dt, args.data)):
+        print(f"warning: {warning}", file=sys.stderr)
     if not str(args.out).endswith((".html", ".htm")):
         raise UserError(f"--out: {args.out}: expected an .html file")
     print(f"running the calibration-report notebook on {post} ...", file=sys.stderr)
@@ -53,5 +58,7 @@ def add_parser(sub) -> None:
     p.add_argument("--scene", help="scene file (default: the text stored in the posterior)")
     p.add_argument("--data", help="data file (default: the path stored in the posterior)")
     p.add_argument("--priors", help="priors file, for the reproducibility hashes")
-    p.add_argument("--timeout", type=int, default=900, help="per-cell time limit [s]")
+    p.add_argument(
+        "--timeout", type=int_at_least(1), default=900, help="per-cell time limit [s] (>= 1)"
+    )
     p.set_defaults(func=run)

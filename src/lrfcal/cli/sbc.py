@@ -6,6 +6,7 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
+    seed_arg,
     setup_jax,
 )
 
@@ -34,7 +35,7 @@ def add_parser(sub) -> None:
     p.add_argument("scene")
     p.add_argument("--n-sims", type=int, required=True)
     p.add_argument("--priors")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg(), default=0, help="0 <= seed < 2**32")
     p.add_argument("--draws", type=int, default=100)
     p.add_argument("--out", default="sbc-results")
     p.add_argument("--no-progress", action="store_true")

@@ -6,7 +6,10 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
+    finite_at_least,
     float_list,
+    int_at_least,
+    seed_arg,
     setup_jax,
 )
 
@@ -62,12 +65,17 @@ def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="synthetic observations from known parameters")
     p.add_argument("scene")
     p.add_argument("--n", type=int, required=True, help="point rows per condition")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg(), default=0, help="0 <= seed < 2**32")
     p.add_argument("--conditions", help="name:extinction_per_km,... (one group each)")
     p.add_argument("--censored", type=int, default=0, help="censored rows per condition")
     p.add_argument("--trials", help="comma-separated ranges [m] for detection trials")
-    p.add_argument("--shots", type=int, default=50)
-    p.add_argument("--sigma-obs", type=float, default=0.05)
+    p.add_argument("--shots", type=int_at_least(1), default=50, help="shots per trial row")
+    p.add_argument(
+        "--sigma-obs",
+        type=finite_at_least("--sigma-obs"),
+        default=0.05,
+        help="log-normal range noise (finite, >= 0)",
+    )
     p.add_argument("--set", action="append", help="true value, e.g. C=0.3 (repeatable)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=run)

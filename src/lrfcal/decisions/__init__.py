@@ -8,35 +8,67 @@
   candidate files in :mod:`~lrfcal.decisions.target`);
 * :mod:`~lrfcal.decisions.compare`: PSIS-LOO model comparison (``lrfcal compare``).
 
-The names below are loaded on first use, so importing one tool does not import the rest.
+The names are imported explicitly: a function that shares its module's name (``design``,
+``availability``, ``plan``, ``compare``) is bound after its module, so the package
+attribute is always the function, however often it is called or imported.
 """
 
 from __future__ import annotations
 
-import importlib
+from lrfcal.decisions.availability import availability
+from lrfcal.decisions.availability_io import (
+    availability_table,
+    format_availability,
+    plot_availability,
+    write_availability,
+)
+from lrfcal.decisions.climatology import (
+    Climatology,
+    ClimatologyError,
+    load_climatology,
+    read_climatology,
+)
+from lrfcal.decisions.compare import (
+    CompareError,
+    DataPathWarning,
+    ParetoKWarning,
+    compare,
+    plot_compare,
+)
+from lrfcal.decisions.design import DesignError, design, plot_design
+from lrfcal.decisions.plan import PlanError, plan
+from lrfcal.decisions.plan_io import format_plan, plan_table, plot_plan, write_plan
+from lrfcal.decisions.requirement import Requirement, RequirementError, parse_requirement
+from lrfcal.decisions.target import Target, load_candidates, parse_target
 
-_EXPORTS = {
-    "design": ("design", "DesignError", "plot_design"),
-    "requirement": ("Requirement", "RequirementError", "parse_requirement"),
-    "availability": ("availability",),
-    "availability_io": (
-        "availability_table",
-        "format_availability",
-        "plot_availability",
-        "write_availability",
-    ),
-    "climatology": ("Climatology", "ClimatologyError", "load_climatology", "read_climatology"),
-    "plan": ("plan", "PlanError"),
-    "plan_io": ("format_plan", "plan_table", "plot_plan", "write_plan"),
-    "target": ("Target", "parse_target", "load_candidates"),
-    "compare": ("compare", "plot_compare", "CompareError", "ParetoKWarning", "DataPathWarning"),
-}
-_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
-
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name: str):
-    if name not in _WHERE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+__all__ = [
+    "Climatology",
+    "ClimatologyError",
+    "CompareError",
+    "DataPathWarning",
+    "DesignError",
+    "ParetoKWarning",
+    "PlanError",
+    "Requirement",
+    "RequirementError",
+    "Target",
+    "availability",
+    "availability_table",
+    "compare",
+    "design",
+    "format_availability",
+    "format_plan",
+    "load_candidates",
+    "load_climatology",
+    "parse_requirement",
+    "parse_target",
+    "plan",
+    "plan_table",
+    "plot_availability",
+    "plot_compare",
+    "plot_design",
+    "plot_plan",
+    "read_climatology",
+    "write_availability",
+    "write_plan",
+]

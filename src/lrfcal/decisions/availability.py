@@ -58,12 +58,20 @@ from lrfcal.decisions.availability_io import (
 )
 from lrfcal.decisions.climatology import Climatology, load_climatology
 from lrfcal.forecast import ForecastError, check_group
-from lrfcal.forecast_plan import Plan, check_request, make_plan, pad_draws, shard
-from lrfcal.parameters import PHYSICAL_PARAMETERS
+from lrfcal.forecast_plan import (
+    Plan,
+    check_request,
+    make_plan,
+    overridden_params,
+    pad_draws,
+    shard,
+)
+from lrfcal.parameters import PHYSICAL_PARAMETERS, RIDGE_PARAMETERS
 from lrfcal.scene import Scene
 
 __all__ = [
     "availability",
+    "orientation_caveat",
     "plot_availability",
     "availability_table",
     "format_availability",
@@ -269,7 +277,35 @@ def availability(
         plan, clim, kw, ranges_m, lv, method, bins, condition_chunk, progress
     )
     args = (plan, clim, grid, per_draw, r_a, err, lv, p, credibility, quantiles, how)
-    return _dataset(*args, group, posterior)
+    ds = _dataset(*args, group, posterior)
+    caveat = orientation_caveat(posterior, [*clim.fields, *overrides])
+    if caveat:
+        ds.attrs["orientation_caveat"] = caveat
+    return ds
+
+
+def orientation_caveat(posterior, fields) -> str:
+    """What replacing the calibrated cos φ by ``fields`` (an incidence angle or cosine
+    per condition) leaves behind, in words; "" when nothing.
+
+    The range data fix only the product C·ρ·cos φ (PHYSICS.md §6). When cos φ and C or
+    ρ were free in the calibration, each draw's C·ρ was determined jointly with that
+    draw's cos φ: combining it with another cos φ carries the calibration's spread of
+    cos φ (mostly prior) into C·ρ, and the result is not conditioned on the data.
+    The draws are used as they are (nothing is rescaled); the attribute says so."""
+    if "cos_phi" not in overridden_params(tuple(fields)):
+        return ""
+    free = json.loads(posterior.attrs.get("free_parameters", "[]"))
+    partners = [v for v in RIDGE_PARAMETERS if v != "cos_phi" and v in free]
+    if "cos_phi" not in free or not partners:
+        return ""
+    which = [f for f in fields if "cos_phi" in overridden_params((f,))]
+    return (
+        f"{', '.join(which)} replaces each draw's cos_phi, but the calibration determined "
+        f"only C·rho·cos_phi: each draw's {'·'.join(partners)} belongs to its own cos_phi, "
+        "so the band carries the calibrated cos_phi's spread into the product; calibrate "
+        "with cos_phi fixed (no cos_phi prior, the scene's incidence) to vary the incidence"
+    )
 
 
 def _setup(posterior, clim: Climatology, scene, overrides, p, draws: dict, devices, knobs):

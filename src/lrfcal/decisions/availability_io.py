@@ -10,7 +10,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from lrfcal._io import atomic_write
+from lrfcal._io import atomic_netcdf
 from lrfcal.forecast import ForecastError
 
 __all__ = ["availability_table", "write_availability", "plot_availability", "format_availability"]
@@ -90,9 +90,12 @@ def write_availability(ds: xr.Dataset, path) -> Path:
         from lrfcal.simulate import write_csv_atomic
 
         note = f"lrfcal availability: climatology = {ds.attrs.get('climatology')}"
+        for key in ("posterior_gate", "orientation_caveat"):
+            if ds.attrs.get(key):
+                note += f"; {key} = {ds.attrs[key]}"
         write_csv_atomic(availability_table(ds), path, note)
         return path
-    return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))
+    return atomic_netcdf(path, ds)
 
 
 def plot_availability(ds: xr.Dataset):

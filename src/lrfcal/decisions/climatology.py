@@ -46,10 +46,16 @@ __all__ = [
     "synthetic_hourly",
     "write_synthetic_hourly",
     "DEFAULT_NODES",
+    "MAX_NODES",
 ]
 
 #: quantile nodes of a named distribution (availability within 1/(2K) of exact)
 DEFAULT_NODES = 64
+#: Most quantile nodes. Accuracy: 1/(2K) = 1.2e-4 at K = 4096, far below the Monte Carlo
+#: error of the posterior draws behind each availability (~1/sqrt(4000) = 0.016), so
+#: more nodes buy nothing. Memory: the availability holds draws × nodes float64, 4000 ×
+#: 4096 × 8 B = 131 MB per array; time: the nodes are built one inverse-CDF call each.
+MAX_NODES = 4096
 
 
 class ClimatologyError(ForecastError):
@@ -188,8 +194,10 @@ def climatology_from_spec(spec: str, nodes: int | None = None) -> Climatology:
             raise ClimatologyError(f"{where}: {key.strip()}: not a number: {val!r}") from None
     need, ppf = _DISTS[name]
     k = args.pop("nodes", nodes if nodes is not None else DEFAULT_NODES)
-    if k != int(k) or k < 1:
-        raise ClimatologyError(f"{where}: nodes: expected an integer >= 1, got {k:g}")
+    if not (1 <= k <= MAX_NODES and k == int(k)):  # NaN fails too
+        raise ClimatologyError(
+            f"{where}: nodes: expected an integer in [1, {MAX_NODES}], got {k:g}"
+        )
     extra = sorted(set(args) - set(need))
     missing = [n for n in need if n not in args]
     if extra or missing:

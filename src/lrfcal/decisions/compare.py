@@ -2,11 +2,14 @@
 
 Each posterior (from :func:`lrfcal.calibrate`, NUTS or emcee) carries a
 ``log_likelihood`` group with one log density per observation row (point rows under
-``max_range_m``, censored rows under ``censored``, trial rows under ``detections``).
+``max_range_m``, censored rows under ``censored_range_m``, trial rows under
+``detections``; :data:`lrfcal.inference.calibrate_io.ROW_VARIABLES`).
 :func:`compare` joins those into one pointwise log likelihood per posterior over all rows
 (dimension ``obs``, the row's position in the data file), runs arviz's PSIS-LOO
 (:func:`arviz_stats.loo`) on each and ranks them with :func:`arviz_stats.compare`
-(stacking weights). The elpd is a sum over rows, so rows of every kind count once.
+(stacking weights). The elpd is a sum over rows, so rows of every kind count once; the
+table says how many rows of each kind it used (``n_point``, ``n_censored``, ``n_trial``),
+and a log likelihood that misses rows of the data is a :class:`CompareError`.
 
 The posteriors must be calibrations of the same observations: their ``observed_data``
 and ``constant_data`` groups (observed values, row kinds, group codes, per-row scene
@@ -30,7 +33,10 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from lrfcal.errors import LrfcalWarning
 from lrfcal.forecast import ForecastError
+from lrfcal.inference.calibrate_io import ROW_VARIABLES, row_layout
+from lrfcal.inference.diagnostics import gate_status
 
 __all__ = [
     "CompareError",
@@ -40,6 +46,7 @@ __all__ = [
     "compare",
     "describe_model",
     "pointwise_log_likelihood",
+    "rows_used",
     "plot_compare",
 ]
 
@@ -47,24 +54,26 @@ __all__ = [
 #: & Gabry, "Pareto smoothed importance sampling", JMLR 2024, §3: k > 0.7 unreliable).
 K_THRESHOLD = 0.7
 #: log_likelihood variables written by lrfcal.inference.calibrate, and their row dims.
-LL_VARIABLES = {"max_range_m": "point", "censored": "censored", "detections": "trial"}
+LL_VARIABLES = {var: kind for kind, var in ROW_VARIABLES.items()}
+#: The joined log likelihood of :func:`pointwise_log_likelihood` (dimension ``obs``).
+LOO_VARIABLE = "all_rows"
 
 
 class CompareError(ForecastError):
     """Posteriors that cannot be compared (one line naming the file)."""
 
 
-class DataPathWarning(UserWarning):
+class DataPathWarning(LrfcalWarning):
     """Two posteriors of the same observations read from different data files."""
 
 
-class ParetoKWarning(UserWarning):
+class ParetoKWarning(LrfcalWarning):
     """PSIS-LOO is unreliable for some rows (Pareto k above the threshold)."""
 
 
 def _load(item, label: str) -> xr.DataTree:
     if isinstance(item, xr.DataTree):
-        return item
+        return row_layout(item)
     from lrfcal.inference.calibrate import read_posterior
 
     try:
@@ -97,8 +106,9 @@ def _inputs(posteriors, names) -> dict[str, tuple[xr.DataTree, str]]:
 
 
 def pointwise_log_likelihood(posterior: xr.DataTree, where: str = "posterior") -> xr.DataTree:
-    """A DataTree for arviz's LOO: ``log_likelihood`` with one variable ``obs`` (every
-    row's log density, dimension ``obs`` = row position in the data file) and the
+    """A DataTree for arviz's LOO: ``log_likelihood`` with one variable ``all_rows``
+    (:data:`LOO_VARIABLE`: every row's log density, dimension ``obs`` = row position in
+    the data file; attributes ``n_point``, ``n_censored``, ``n_trial``) and the
     ``posterior`` at the same draws (for the relative efficiency r_eff).
 
     Raises:
@@ -113,17 +123,48 @@ def pointwise_log_likelihood(posterior: xr.DataTree, where: str = "posterior") -
         )
     if "log_likelihood" not in posterior.children or "posterior" not in posterior.children:
         raise CompareError(f"{where}: no log_likelihood group (calibrate with lrfcal calibrate)")
+    posterior = row_layout(posterior)
     ll = posterior["log_likelihood"].to_dataset()
-    parts = []
+    parts, used = [], {}
     for var, dim in LL_VARIABLES.items():
-        if var in ll.data_vars and ll[var].sizes.get(dim, 0):
+        used[dim] = int(ll[var].sizes.get(dim, 0)) if var in ll.data_vars else 0
+        if used[dim]:
             parts.append(ll[var].rename({dim: "obs"}))
     if not parts:
         raise CompareError(f"{where}: the log_likelihood group has no observation rows")
+    data_rows = _data_rows(posterior)
+    if data_rows is not None and data_rows != used:
+        lost = ", ".join(
+            f"{data_rows[k] - used[k]} {k}" for k in data_rows if data_rows[k] != used[k]
+        )
+        raise CompareError(
+            f"{where}: the log_likelihood group misses rows of the data ({lost}); "
+            "recalibrate with this version of lrfcal"
+        )
     joined = xr.concat(parts, dim="obs").sortby("obs")
     post = posterior["posterior"].to_dataset()
     post = post.sel(draw=joined["draw"].values) if "draw" in joined.coords else post
-    return xr.DataTree.from_dict({"posterior": post, "log_likelihood": xr.Dataset({"obs": joined})})
+    # the variable is not named after its dimension: xarray would hold it as a coordinate
+    ds = xr.Dataset({LOO_VARIABLE: joined}, attrs={f"n_{k}": v for k, v in used.items()})
+    return xr.DataTree.from_dict({"posterior": post, "log_likelihood": ds})
+
+
+def _data_rows(posterior: xr.DataTree) -> dict[str, int] | None:
+    """Rows of each kind in the calibration data (``constant_data/row_kind``), or None."""
+    if "constant_data" not in posterior.children:
+        return None
+    const = posterior["constant_data"]
+    if "row_kind" not in const.data_vars:
+        return None
+    counts = np.bincount(np.asarray(const["row_kind"].values, int), minlength=3)
+    return {k: int(counts[i]) for i, k in enumerate(ROW_VARIABLES)}
+
+
+def rows_used(posterior: xr.DataTree, where: str = "posterior") -> dict[str, int]:
+    """Rows of each kind (``point``, ``censored``, ``trial``) that PSIS-LOO of
+    ``posterior`` sums over (:func:`pointwise_log_likelihood`)."""
+    ll = pointwise_log_likelihood(posterior, where)["log_likelihood"]
+    return {k: int(ll.attrs[f"n_{k}"]) for k in ROW_VARIABLES}
 
 
 def _data_key(posterior: xr.DataTree) -> list[tuple[str, np.ndarray]]:
@@ -188,7 +229,7 @@ def _loo(tree: xr.DataTree, name: str, where: str, k_threshold: float):
         # arviz's own Pareto-k warning (a sample-size dependent threshold) is replaced by
         # ours, which names the file and rows
         warnings.filterwarnings("ignore", message="Estimated shape parameter of Pareto")
-        elpd = arviz_stats.loo(tree, pointwise=True, var_name="obs")
+        elpd = arviz_stats.loo(tree, pointwise=True, var_name=LOO_VARIABLE)
     k = np.asarray(elpd.pareto_k.values)
     bad = np.flatnonzero(k > k_threshold)
     if bad.size:
@@ -223,9 +264,11 @@ def compare(
 
     Returns:
         arviz's comparison table (best first; columns rank, elpd, p, elpd_diff, weight,
-        se, dse, warning, ...; elpd in [nats], summed over all rows) with two more
-        columns: ``pareto_k_max`` and ``n_bad_k`` (rows with k > ``k_threshold``), and
-        ``model`` (beam, fading, likelihood, robust).
+        se, dse, warning, ...; elpd in [nats], summed over all rows) with more
+        columns: ``pareto_k_max`` and ``n_bad_k`` (rows with k > ``k_threshold``),
+        ``n_point``, ``n_censored`` and ``n_trial`` (the rows of each kind summed over),
+        ``model`` (beam, fading, likelihood, robust) and ``gate`` (the calibration's
+        diagnostics gate, :func:`lrfcal.inference.diagnostics.gate_status`).
 
     Raises:
         CompareError: fewer than two posteriors, a file that is not a posterior, no
@@ -239,9 +282,12 @@ def compare(
     elpds, extra = {}, {}
     for n, tree in loo_trees.items():
         elpds[n], kmax, nbad = _loo(tree, n, trees[n][1], k_threshold)
-        extra[n] = {"pareto_k_max": kmax, "n_bad_k": nbad, "model": describe_model(trees[n][0])}
+        extra[n] = {"pareto_k_max": kmax, "n_bad_k": nbad}
+        extra[n] |= {f"n_{k}": int(tree["log_likelihood"].attrs[f"n_{k}"]) for k in ROW_VARIABLES}
+        extra[n] |= {"model": describe_model(trees[n][0]), "gate": gate_status(trees[n][0])}
     table = arviz_stats.compare(elpds, method=method, round_to="none")
-    for col in ("pareto_k_max", "n_bad_k", "model"):
+    cols = ("pareto_k_max", "n_bad_k", *(f"n_{k}" for k in ROW_VARIABLES), "model", "gate")
+    for col in cols:
         table[col] = [extra[n][col] for n in table.index]
     return table
 

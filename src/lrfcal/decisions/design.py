@@ -220,8 +220,9 @@ def design(
         ``design_value`` [the solved field's unit], ``met``, ``status`` (``root``,
         ``met_everywhere``, ``not_met``, ``not_monotone``), ``sense`` (``minimal``: Q
         grows with x; ``maximal``: it falls), ``credible_value`` Q(x*) [m or 1],
-        ``d_design_d_required`` dx*/db [field unit per m, or per 1 for P_d; 0 where
-        met at a bound, NaN where not met], ``d_credible_d_design`` dQ/dx at x*,
+        ``d_design_d_required`` dx*/db [field unit per m, or per 1 for P_d, its CF
+        ``units`` attribute says which; 0 where met at a bound, NaN where not met],
+        ``d_credible_d_design`` dQ/dx at x*,
         ``fraction_meeting`` (share of draws with q ≥ b at x*), ``margin`` q(x*; θ_s) − b
         per draw and ``margin_quantiles``, ``grid_value`` and ``grid_credible`` (Q on
         the grid), ``crossings`` (every crossing; NaN-padded). One variable: scalars;
@@ -251,7 +252,23 @@ def design(
     else:
         ds = ds.isel(curve=0, drop=True)
     ds.attrs.update(_attrs(pb, posterior, group, seed, max_draws))
+    unit = field_unit(fields[-1])
+    ds["d_design_d_required"].attrs.update(
+        units=f"{unit} m-1" if pb.req.is_range else unit,
+        long_name=f"d {fields[-1]} / d (required bound)",
+    )
     return ds
+
+
+def field_unit(field: str) -> str:
+    """A scene field's file unit (the ``[...]`` of its schema line; ``1`` if none)."""
+    import re
+
+    from lrfcal import schema
+    from lrfcal.scene import resolve_field
+
+    m = re.search(r"\[([^\]]+)\]", schema.field(resolve_field(field)).doc)
+    return m.group(1) if m else "1"
 
 
 def _attrs(pb: _Problem, posterior, group, seed, max_draws) -> dict:

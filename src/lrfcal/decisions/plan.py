@@ -31,7 +31,12 @@ Two estimators (``method``):
   shots + 1 values, so for trial rows y is summed over its support instead of sampled
   (the same expectation, no outcome noise; cost ∝ shots). Both have O(1/M) bias. The
   standard error (``score_se``, ``eig_se``) adds the outer draws' spread and the
-  inner draws' part (spread over 4 disjoint batches of the inner draws / 2).
+  inner draws' part (spread over 4 disjoint batches of the inner draws / 2). The
+  draws are taken in a seeded random order (also when every draw is kept), so the
+  inner and outer draws are random parts of the posterior, not chains or runs of
+  autocorrelated draws, and a new seed is a new replication that this s.e. describes.
+  A score within 2 s.e. of 0 (``within_mc_error``) is printed as "≈ 0": the scores
+  cannot be negative, and such an estimate does not tell the candidate from none.
 * ``"linear"``, Bayes linear (statistical linearisation over the draws): (g, y) are
   taken jointly Gaussian with the moments of the posterior draws, μ(θ) = E[y|θ] and
   v(θ) = Var[y|θ] (point: log R_max and σ_obs²; trial: shots·P_d and
@@ -68,7 +73,14 @@ import xarray as xr
 
 from lrfcal.data import KIND_POINT, KIND_TRIAL
 from lrfcal.decisions.plan_estimators import linear_scores, nmc_scores
-from lrfcal.decisions.target import Candidates, PlanError, Target, load_candidates, parse_target
+from lrfcal.decisions.target import (
+    ALPHA_SOURCES,
+    Candidates,
+    PlanError,
+    Target,
+    load_candidates,
+    parse_target,
+)
 from lrfcal.forecast import posterior_draws, scene_from_posterior
 from lrfcal.inference.model import CalibrationError, build_problem, predict_rows
 from lrfcal.inference.observation import (
@@ -80,7 +92,16 @@ from lrfcal.inference.priors import PriorError, parse_priors
 from lrfcal.rmax import DEFAULT_NEWTON_STEPS
 from lrfcal.scene import Scene, SceneError, with_params
 
-__all__ = ["plan", "plan_problem", "parameter_draws", "PlanError", "METHODS", "DEFAULTS"]
+__all__ = [
+    "plan",
+    "plan_problem",
+    "parameter_draws",
+    "stated_alpha",
+    "within_mc_error",
+    "PlanError",
+    "METHODS",
+    "DEFAULTS",
+]
 
 METHODS = ("nmc", "linear")
 #: Default knobs: inner draws (NMC reweighting / linear Fisher average), outer draws
@@ -104,27 +125,72 @@ def _layout(posterior) -> tuple[tuple[str, str | None, int], ...]:
     return tuple(out)
 
 
-def parameter_draws(posterior, *, max_draws: int | None, seed: int = 0):
+def parameter_draws(posterior, *, max_draws: int | None, seed: int = 0, new_alpha=()):
     """(θ draws (S, D): log of each parameter, layout) from a posterior, the draws of
-    every group label aligned (one :func:`lrfcal.forecast.posterior_draws` per label)."""
-    layout = _layout(posterior)
+    every group label aligned (one :func:`lrfcal.forecast.posterior_draws` per label).
+
+    ``new_alpha``: one entry per new condition (:class:`lrfcal.decisions.target.
+    NewCondition`), appended to α's block after the calibrated labels: a number is a
+    stated α [1/km] (a constant column: a known value), None a fresh draw from the
+    population per posterior draw (``posterior_draws`` with group ``new``, the same
+    draws ``lrfcal forecast --group condition=new`` uses; independent per entry)."""
+    layout = list(_layout(posterior))
     labels = json.loads(posterior.attrs.get("group_labels", "{}"))
     cols = {col for _, col, _ in layout if col}
-    base = posterior_draws(posterior, {c: str(labels[c][0]) for c in cols})
+    choice = {c: str(labels[c][0]) for c in cols}
+    base = posterior_draws(posterior, choice)
     blocks = []
-    for name, col, _size in layout:
+    for j, (name, col, size) in enumerate(layout):
         if col is None:
             blocks.append(np.log(base[name])[:, None])
             continue
         per = [posterior_draws(posterior, {col: str(lab)})[name] for lab in labels[col]]
+        if name == "alpha_per_km" and len(new_alpha):
+            for k, a in enumerate(new_alpha):
+                if a is None:
+                    pop = posterior_draws(
+                        posterior, choice | {col: "new"}, seed=_NEW_SEED * (k + 1) + seed
+                    )
+                    per.append(pop[name])
+                else:
+                    per.append(np.full(base[name].shape, float(a)))
+            layout[j] = (name, col, size + len(new_alpha))
         blocks.append(np.log(np.stack(per, axis=1)))
+    layout = tuple(layout)
     theta = np.concatenate(blocks, axis=1)
-    if max_draws is not None and theta.shape[0] > max_draws:
-        idx = np.random.default_rng(seed).choice(theta.shape[0], max_draws, replace=False)
-        theta = theta[idx]
+    # Always a seeded random order, also when every draw is kept: MCMC draws come chain
+    # by chain and autocorrelated, and the estimators split them into inner and outer
+    # draws by position (a split by position would put one chain in each part and make
+    # the outer draws' standard error blind to their autocorrelation).
+    take = theta.shape[0] if max_draws is None else min(max_draws, theta.shape[0])
+    theta = theta[np.random.default_rng(seed).choice(theta.shape[0], take, replace=False)]
     if not np.all(np.isfinite(theta)):
         raise PlanError("posterior: a parameter draw is not positive (log is not finite)")
     return theta, layout
+
+
+#: Seeds of the population draws of new conditions (entry k: 7919·(k + 1) + seed), apart
+#: from the subsample's.
+_NEW_SEED = 7919
+
+
+def stated_alpha(scene: Scene, cands: Candidates) -> list[float | None]:
+    """α [1/km] of each new condition of ``cands`` (None: drawn from the population):
+    the scene with the stated visibility or extinction (:func:`lrfcal.scene.with_params`,
+    as ``lrfcal forecast --visibility-km`` sets it), its atmosphere's extinction."""
+    from lrfcal.effects.atmosphere import extinction_per_m
+
+    out = []
+    for new in cands.new_conditions:
+        if new.field is None:
+            out.append(None)
+            continue
+        try:
+            sigma = extinction_per_m(with_params(scene, **{new.field: new.value}))
+        except SceneError as e:
+            raise PlanError(f"{cands.obs.path}: {new.field}: {e}") from None
+        out.append(float(np.asarray(sigma)) * 1e3)
+    return out
 
 
 def _unflatten(theta, layout) -> dict:
@@ -236,8 +302,12 @@ def plan(
         a Dataset over ``candidate`` (file order): ``name``, ``row``, ``description``,
         ``score`` (the ranking quantity: expected variance reduction of the target
         [(log m)²] or EIG [nats]), ``score_se``, ``rank`` (1 = best), ``eig``, ``eig_se``,
-        ``var_before``, ``var_after``, ``var_reduction_fraction``; attrs record
-        the target, method and knobs.
+        ``var_before``, ``var_after``, ``var_reduction_fraction``, ``alpha`` (which α
+        the candidate's prediction used: ``calibrated``, ``stated``, ``population`` or
+        ``fixed``, see :data:`lrfcal.decisions.target.ALPHA_SOURCES`),
+        ``alpha_per_km_stated`` (the stated new condition's α, else NaN) and
+        ``within_mc_error`` (score ≤ 2 score_se: not told apart from 0, shown as
+        ``≈ 0``); attrs record the target, method, knobs and the new conditions.
     """
     if method not in METHODS:
         raise PlanError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
@@ -252,7 +322,8 @@ def plan(
     if not isinstance(cands, Candidates):
         cands = load_candidates(candidates, posterior)
     problem = plan_problem(posterior, scene, cands)
-    theta, layout = parameter_draws(posterior, max_draws=max_draws, seed=seed)
+    alphas = stated_alpha(scene, cands)
+    theta, layout = parameter_draws(posterior, max_draws=max_draws, seed=seed, new_alpha=alphas)
     s = theta.shape[0]
     if method == "nmc" and inner >= s:
         raise PlanError(f"inner_draws {inner}: the posterior has only {s} draws (use fewer)")
@@ -275,7 +346,7 @@ def plan(
     if not all(np.all(np.isfinite(v)) for v in res.values()):
         bad = int(np.flatnonzero(~np.isfinite(next(iter(res.values()))))[:1].sum())
         raise PlanError(f"{cands.obs.path}: {cands.rows[bad]}: the score is not finite")
-    return _dataset(cands, target, method, res, inner, outer, s, seed)
+    return _dataset(cands, target, method, res, inner, outer, s, seed, alphas)
 
 
 #: The inner draws are split into this many batches to estimate the inner-draw part of
@@ -324,7 +395,29 @@ def _nested(pred, sig, g, kind, shots, inner, outer, seed, control, lin_all) -> 
     return res
 
 
-def _dataset(cands, target, method, res, inner, outer, s, seed) -> xr.Dataset:
+#: A score at most this many standard errors above 0 is not told apart from 0 (one-sided
+#: z = 2: a candidate with no information is shown as nonzero about 2 % of the time).
+ZERO_SE = 2.0
+
+
+def within_mc_error(score, se) -> np.ndarray:
+    """Scores that cannot be negative but are within Monte Carlo error of 0 (≤ 2 s.e.,
+    negative estimates included): printed and plotted as ``≈ 0``."""
+    return np.asarray(score) <= ZERO_SE * np.asarray(se)
+
+
+def _alpha_columns(cands: Candidates, alphas) -> tuple[np.ndarray, np.ndarray]:
+    """Per candidate: which α it used (a key of ALPHA_SOURCES) and the stated α [1/km]
+    (NaN unless stated)."""
+    stated = np.full(cands.n, np.nan)
+    for i in range(cands.n):
+        new = cands.new_condition(i)
+        if new is not None and new.field is not None:
+            stated[i] = alphas[cands.new_conditions.index(new)]
+    return np.array(cands.alpha, dtype=object).astype(str), stated
+
+
+def _dataset(cands, target, method, res, inner, outer, s, seed, alphas=()) -> xr.Dataset:
     k = cands.n
     if target.is_variance:
         score = res["var_before"] - res["var_after"]
@@ -334,6 +427,7 @@ def _dataset(cands, target, method, res, inner, outer, s, seed) -> xr.Dataset:
         score, se, frac = res["eig"], res["eig_se"], np.full(k, np.nan)
     rank = np.empty(k, int)
     rank[np.lexsort((np.arange(k), -score))] = np.arange(1, k + 1)
+    source, stated = _alpha_columns(cands, alphas)
     nan = np.full(k, np.nan)
     data = {
         "name": ("candidate", np.array(cands.names, dtype=object).astype(str)),
@@ -347,6 +441,9 @@ def _dataset(cands, target, method, res, inner, outer, s, seed) -> xr.Dataset:
         "var_before": ("candidate", res.get("var_before", nan)),
         "var_after": ("candidate", res.get("var_after", nan)),
         "var_reduction_fraction": ("candidate", frac),
+        "within_mc_error": ("candidate", within_mc_error(score, se)),
+        "alpha": ("candidate", source),
+        "alpha_per_km_stated": ("candidate", stated),
     }
     unit = "(log m)^2" if target.is_variance else "nats"
     what = (
@@ -365,5 +462,12 @@ def _dataset(cands, target, method, res, inner, outer, s, seed) -> xr.Dataset:
             "seed": int(seed),
             "candidates_path": cands.obs.path,
             "candidates_sha256": cands.obs.sha256,
+            "alpha_sources": json.dumps(ALPHA_SOURCES),
+            "new_conditions": json.dumps(
+                [
+                    {"label": c.label, "alpha": c.source, "field": c.field, "value": c.value}
+                    for c in cands.new_conditions
+                ]
+            ),
         },
     )

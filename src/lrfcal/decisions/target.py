@@ -28,6 +28,19 @@ Candidate file (CSV, ``#`` lines are comments; the observation CSV style of
   scene fields as per-row overrides (empty: the scene's value), and an optional
   ``name`` column (a label for the tables).
 
+A **new condition** (weather the calibration data did not see), where the posterior
+has α per condition: a row whose ``visibility_km`` or ``extinction_per_km`` cell is
+filled, with its ``condition`` empty or a label of its own, is a trial at that known
+extinction (α is the stated value, exactly as ``lrfcal forecast --visibility-km``
+replaces α's draws: the scene's visibility model gives α); a row with its
+``condition`` empty, ``new`` or a new label and no stated extinction takes α from the
+population (a fresh draw of the partially pooled α per posterior draw; rows with the
+same new label share it), which needs ``pool = "partial"``. A calibrated label with a
+stated extinction is refused (its α has posterior draws). Every candidate's
+``alpha`` column in the ranking says which α it used. A stated α is exact in the
+model: where the visibility-to-α conversion is itself uncertain (a visibility meter,
+Kim's q), its score is an upper bound on what the trial teaches.
+
 The observed columns (``max_range_m``, ``detections``, ``range_lo_m``...) are refused:
 a candidate has not been run yet.
 """
@@ -48,10 +61,26 @@ from lrfcal.forecast import ForecastError, check_group
 from lrfcal.scene import Scene, SceneError, resolve_field, validate_override
 from lrfcal.schema import RANGE_UNITS
 
-__all__ = ["PlanError", "Target", "parse_target", "Candidates", "load_candidates"]
+__all__ = [
+    "PlanError",
+    "Target",
+    "parse_target",
+    "Candidates",
+    "NewCondition",
+    "load_candidates",
+]
 
 KINDS = ("rmax", "r_pd", "eig")
 _OBSERVED = ("max_range", "range_lo", "range_hi", "detections")
+#: Scene fields that state a row's extinction (so its α is a known value).
+ATMOSPHERE_FIELDS = ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
+#: Words of a candidate's ``alpha`` column (which α its prediction used).
+ALPHA_SOURCES = {
+    "calibrated": "the posterior draws of a calibrated condition",
+    "stated": "the stated visibility/extinction of a new condition (a known value)",
+    "population": "a new condition drawn from the population (partial pooling)",
+    "fixed": "α is not calibrated: the scene's or the row's own value",
+}
 
 
 class PlanError(ForecastError):
@@ -124,19 +153,51 @@ def parse_target(text: str, scene: Scene | None = None, posterior=None) -> Targe
 
 
 @dataclasses.dataclass(frozen=True)
+class NewCondition:
+    """A condition the calibration data did not see (module docstring): its label,
+    and either the stated extinction (``field`` and ``value`` in file units, α a known
+    value) or ``field=None`` (α drawn from the population)."""
+
+    label: str
+    field: str | None = None
+    value: float | None = None
+
+    @property
+    def source(self) -> str:
+        return "population" if self.field is None else "stated"
+
+
+@dataclasses.dataclass(frozen=True)
 class Candidates:
     """Candidate trials: ``obs`` is an :class:`lrfcal.data.Observations` whose observed
     values are placeholders (max range 1 m, 0 detections: never used), with the group
     codes in the posterior's label order. ``names`` label the rows; ``rows`` say
-    where each is in the file (``row 3``)."""
+    where each is in the file (``row 3``).
+
+    ``alpha`` says per row which α its prediction uses (a key of
+    :data:`ALPHA_SOURCES`); ``alpha_column`` is the group column α is per (or None).
+    Codes of that column at or past the calibration data's labels index
+    ``new_conditions`` (code − number of labels): those α values are appended to the
+    calibrated ones (:func:`lrfcal.decisions.plan.parameter_draws`)."""
 
     obs: Observations
     names: tuple[str, ...]
     rows: tuple[str, ...]
+    alpha: tuple[str, ...] = ()
+    alpha_column: str | None = None
+    new_conditions: tuple[NewCondition, ...] = ()
 
     @property
     def n(self) -> int:
         return self.obs.n
+
+    def _label(self, col: str, i: int) -> str:
+        codes, labels = self.obs.groups[col]
+        c = int(codes[i])
+        if c < len(labels):
+            return str(labels[c])
+        new = self.new_conditions[c - len(labels)]
+        return new.label or "(new)"
 
     def describe(self, i: int) -> str:
         """One line: kind, range and shots, groups and overrides of candidate ``i``."""
@@ -144,13 +205,24 @@ class Candidates:
         parts = ["trial" if o.kind[i] == 2 else "point"]
         if o.kind[i] == 2:
             parts.append(f"{o.range_m[i]:g} m x {int(o.shots[i])}")
-        for col, (codes, labels) in o.groups.items():
-            parts.append(f"{col}={labels[codes[i]]}")
+        for col in o.groups:
+            parts.append(f"{col}={self._label(col, i)}")
+        new = self.new_condition(i)
+        if new is not None and new.field is not None:
+            parts.append(f"{new.field.rpartition('.')[2]}={new.value:g}")
         for col, field in o.override_columns.items():
             v = o.overrides[field][i]
             if not np.isnan(v):
                 parts.append(f"{col}={v:g}")
         return " ".join(parts)
+
+    def new_condition(self, i: int) -> NewCondition | None:
+        """The new condition of candidate ``i`` (None: a calibrated one, or α fixed)."""
+        if self.alpha_column is None:
+            return None
+        codes, labels = self.obs.groups[self.alpha_column]
+        c = int(codes[i])
+        return self.new_conditions[c - len(labels)] if c >= len(labels) else None
 
 
 def _read_rows(path: Path):
@@ -222,21 +294,70 @@ def _header(path: Path, label: str, header: list[str]):
     return fields, range_col
 
 
+def _alpha_prior(posterior) -> tuple[str | None, bool]:
+    """(the group column α is per, whether it is partially pooled); (None, False) where
+    α is not calibrated per group (or there is no posterior)."""
+    if posterior is None:
+        return None, False
+    a = json.loads(posterior.attrs.get("priors_json", "{}")).get("alpha_per_km") or {}
+    if not a.get("per"):
+        return None, False
+    return str(a["per"]), a.get("pool") == "partial"
+
+
+def _new_condition(
+    path, label, cell, col: str, known: list[str], stated, pooled: bool
+) -> NewCondition | None:
+    """The new condition of one row (None: a calibrated one); errors name the cell."""
+    lab = cell.get(col, "")
+    if stated:
+        (fcol, field, value), *more = stated
+        if more:
+            raise PlanError(
+                f"{path}: {label}, column {more[0][0]!r}: the extinction is stated twice "
+                f"(also {fcol!r}): give one"
+            )
+        if lab in known:
+            raise PlanError(
+                f"{path}: {label}, column {fcol!r}: {col} {lab!r} is a calibrated {col} "
+                f"(its α has posterior draws); to plan a trial in a new {col} at this "
+                f"{fcol}, leave {col!r} empty or give the new {col} a label of its own"
+            )
+        return NewCondition(lab, field, float(value))
+    if lab in known:
+        return None
+    if pooled:
+        return NewCondition(lab or "new")
+    hint = (
+        f"a trial in a new {col} needs its visibility_km or extinction_per_km (α per "
+        f"{col} is not partially pooled)"
+    )
+    if not lab:
+        raise PlanError(f"{path}: {label}, column {col!r}: empty group label; {hint}")
+    raise PlanError(
+        f"{path}: {label}, column {col!r}: {lab!r} is not a {col} of the calibration data "
+        f"(known: {', '.join(known)}); {hint}"
+    )
+
+
 def load_candidates(path: str | Path, posterior=None) -> Candidates:
     """Read a candidate CSV (module docstring). With ``posterior``, group labels must be
-    the calibration data's (codes follow its label order)."""
+    the calibration data's (codes follow its label order), or name a new condition."""
     path = Path(path)
     raw, rows = _read_rows(path)
     (hlabel, header), body = rows[0], rows[1:]
     fields, range_col = _header(path, hlabel, header)
     known = json.loads(posterior.attrs.get("group_labels", "{}")) if posterior is not None else {}
+    acol, pooled = _alpha_prior(posterior)
+    stated_cols = {c: f for c, f in fields.items() if acol and f in ATMOSPHERE_FIELDS}
+    known_a = [str(x) for x in known.get(acol, [])] if acol else []
     n = len(body)
     nan = np.full(n, np.nan)
     kind = np.zeros(n, np.int32)
     range_m, shots = nan.copy(), nan.copy()
     overrides = {f: nan.copy() for f in fields.values()}
-    labels = {c: [] for c in header if c in GROUP_COLUMNS}
-    names = []
+    labels = {c: [] for c in header if c in GROUP_COLUMNS and c != acol}
+    names, alpha, news, a_codes = [], [], [], np.zeros(n, np.int32)
     for r, (label, cells) in enumerate(body):
         if len(cells) != len(header):
             raise PlanError(
@@ -265,6 +386,19 @@ def load_candidates(path: str | Path, posterior=None) -> Candidates:
                     msg = str(e) if isinstance(e, SceneError) else f"{where}: not a number"
                     raise PlanError(msg) from None
                 overrides[field][r] = v
+        if acol:
+            stated = [(c, f, overrides[f][r]) for c, f in stated_cols.items() if cell[c]]
+            new = _new_condition(path, label, cell, acol, known_a, stated, pooled)
+            if new is None:
+                alpha.append("calibrated")
+                a_codes[r] = known_a.index(cell[acol])
+            else:
+                alpha.append(new.source)
+                if new not in news:
+                    news.append(new)
+                a_codes[r] = len(known_a) + news.index(new)
+        else:
+            alpha.append("fixed")
         for c in labels:
             lab = cell[c]
             if not lab:
@@ -277,10 +411,14 @@ def load_candidates(path: str | Path, posterior=None) -> Candidates:
             labels[c].append(lab)
         names.append(cell.get("name") or f"{label}")
     groups = {}
+    if acol:
+        groups[acol] = (a_codes, GroupLabels(known_a, {}))
     for c, labs in labels.items():
         order = [str(x) for x in known[c]] if c in known else list(dict.fromkeys(labs))
         gl = GroupLabels(order, {})
         groups[c] = (np.array([order.index(x) for x in labs], np.int32), gl)
+    for c, f in stated_cols.items():  # consumed into the new conditions' α
+        del fields[c], overrides[f]
     obs = Observations(
         kind=kind,
         max_range_m=np.where(kind == 0, 1.0, np.nan),
@@ -295,4 +433,6 @@ def load_candidates(path: str | Path, posterior=None) -> Candidates:
         path=str(path),
         sha256=hashlib.sha256(raw).hexdigest(),
     )
-    return Candidates(obs, tuple(names), tuple(lab for lab, _ in body))
+    return Candidates(
+        obs, tuple(names), tuple(lab for lab, _ in body), tuple(alpha), acol, tuple(news)
+    )

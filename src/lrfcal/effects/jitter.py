@@ -11,17 +11,31 @@ fraction F(d) on the target, and the return fluctuates from shot to shot.
   spread). It is averaged here by Gauss-Legendre quadrature, ``pointing_jitter_nodes``
   = n nodes per panel.
 
-Quadrature: F(d) is F(0)-like inside the target and falls to 0 within ~5w outside it,
-so the integrand minus its value at F = 0 vanishes beyond |d| ≈ size + 5w. In units of
-σ_t each axis (rectangle) or the radius (circle) is split into two panels,
-[0, z₁] and [z₁, z₂], z₁ = (size - 5w)⁺/σ_t, z₂ = (size + 5w)/σ_t, both capped at 8.5
-(the Gaussian/Rayleigh tail beyond is < 1e-15); the probability left outside the panels
-gets F = 0. That keeps both σ_t ≪ w (all nodes near 0; σ_t = 0 gives the un-jittered
-P_d exactly) and σ_t ≫ w (nodes only where the beam still touches the target) at full
-accuracy. The rectangle takes the tensor product over x and y with the erf-product F;
-the circle a radial rule with F(ρ) = 1 - Q₁(2ρ/w, 2r/w) (Marcum Q) by an inner
-Gauss-Legendre rule in the radius, over the ±5w window around ρ where its integrand
-lives.
+Quadrature: the integrand is P_d(c·F(d)), c = S̄/(S_th·F̄). It is F(0)-like inside the
+target, falls with F over ~w at its edge and is constant (the P_d of F = 0, Φ(-N_f)
+without fading) beyond |d| ≈ size + 5w. Its detection step, Φ(N_f(c·F - 1)), is 1/N_f
+wide in c·F. Each axis (rectangle: x, then y given x; circle: the radius) is split
+where c·F crosses the levels 1 + 6/N_f, 1 and max(1 - 6/N_f, 0.05), found by bisection
+on the monotone F, and ends at min(size + 5w, 8.5σ_t) (the Gaussian/Rayleigh tail
+beyond is < 1e-15; the probability left outside gets F = 0). So each panel holds at
+most one side of the step, resolved by its own n nodes, and the last one the beam's
+edge. The floor 0.05 matters at N_f ≤ 6.3, where 1 - 6/N_f ≤ 0.05: there P_d has not
+reached its F = 0 value at the step's lower side, and without a floor that panel would
+run from the step to the beam's far edge, many step widths in d, which no smooth rule
+of n nodes resolves. Below the floor P_d is within N_f·0.05·φ(0.95 N_f) ≤ 1e-3 (N_f ≥ 3)
+of its F = 0 value and smooth in d. σ_t = 0 gives the un-jittered P_d exactly (all nodes
+at zero offset); σ_t ≫ w keeps the nodes where the beam still touches the target. The
+rectangle takes the tensor product over x and y with the erf-product F; the circle a
+radial rule with F(ρ) = 1 - Q₁(2ρ/w, 2r/w) (Marcum Q) by an inner Gauss-Legendre rule in
+the radius, over the ±5w window around ρ where its integrand lives.
+
+Accuracy, measured against scipy's adaptive quad with the step as break points and a
+Monte Carlo over 1e6 offsets (tests/effects/test_jitter.py, tests/test_hard_cases.py),
+circle and rectangle, σ_t from 0.1θ to 25θ, N_f = 3 ... 12, max |ΔP_d| absolute:
+16 nodes (default) ≤ 2e-6 (1.1e-6 at σ = 25θ on a rectangle at 300 m; ≤ 3e-8 where
+σ ≤ θ), 32 nodes ≤ 1e-7 (4.6e-8), 8 nodes ≤ 1e-4 (2.9e-5). The panel edges carry no
+gradient: jax.grad is that of the rule with its edges held, within 1e-5 relative of
+the converged derivative at 16 nodes (worst near N_f = 6), 1e-10 at 32.
 """
 
 from __future__ import annotations
@@ -40,6 +54,7 @@ __all__ = ["offset_fraction_nodes"]
 
 _Z_MAX = 8.5  # [σ]: Gaussian and Rayleigh tails beyond are < 1e-15
 _EDGE = 5.0  # [w]: erfc(5√2)/2 ~ 1e-12 of the beam beyond size + 5w
+_FLOOR = 0.05  # [1]: the lowest c·F level (module docstring)
 
 
 @functools.lru_cache(maxsize=32)
@@ -76,19 +91,22 @@ def _invert_decreasing(f, level, x_hi, steps: int = 48):
     return 0.5 * (lo + hi)
 
 
-def _edges(sigma, x_end, x_a, x_b):
-    """[0, z_a, z_b, z_end] in σ units, z_end = min(x_end/σ, 8.5); σ = 0 gives one
-    panel [0, 8.5] (every node at zero offset)."""
+def _edges(sigma, x_end, crossings):
+    """[0, z_1, ..., z_k, z_end] in σ units from the increasing offsets ``crossings``
+    (clipped to be monotone), z_end = min(x_end/σ, 8.5); σ = 0 gives one panel [0, 8.5]
+    (every node at zero offset) and empty ones."""
     pos = sigma > 0
     s_safe = jnp.where(pos, sigma, 1.0)
 
     def z(x):
         return jnp.where(pos, jnp.minimum(x / s_safe, _Z_MAX), _Z_MAX)
 
-    z_end, x_a, x_b = jnp.broadcast_arrays(z(x_end), x_a, x_b)
-    za = jnp.minimum(z(x_a), z_end)
-    zb = jnp.clip(z(x_b), za, z_end)
-    return jax.lax.stop_gradient(jnp.stack([jnp.zeros_like(za), za, zb, z_end], axis=-1))
+    z_end = z(x_end)
+    out = [jnp.zeros_like(z_end)]
+    for x in crossings:
+        out.append(jnp.clip(z(x), out[-1], z_end))
+    out.append(z_end)
+    return jax.lax.stop_gradient(jnp.stack(jnp.broadcast_arrays(*out), axis=-1))
 
 
 def _normalised(prob, edges, law: str):
@@ -125,15 +143,20 @@ def _disc_fraction(radius, rho, w, m: int, dtype):
     return jnp.minimum(width * jnp.sum(wt * f, axis=-1), 1.0)
 
 
+def _levels(nf, c):
+    """The fractions F where c·F = 1 + 6/N_f, 1 and max(1 - 6/N_f, 0.05), decreasing."""
+    lo = jnp.maximum(1.0 - 6.0 / nf, _FLOOR)
+    return [(1.0 + 6.0 / nf) / c, 1.0 / c, lo / c]
+
+
 def offset_fraction_nodes(scene, range_m, w2, ratio_per_fraction):
     """(F_k, p_k): fractions on target at the offset nodes and their probabilities, so
     that E_d[g(F(d))] ≈ Σ p_k g(F_k) + (1 - Σ p_k)·g(0). Shapes (..., K).
 
-    Each axis (rectangle: x, then y given x; circle: the radius) has three panels:
-    up to where the detection step begins, across it, and beyond to min(8.5σ_t,
-    size + 5w). The step is where c·F = 1 ± 6/N_f (c = ``ratio_per_fraction``, the
-    signal ratio per unit of F), found by bisection on the monotone F; outside it the
-    integrand is smooth, across it Φ is resolved by its own n nodes.
+    Each axis (rectangle: x, then y given x; circle: the radius) has four panels, split
+    where c·F crosses 1 + 6/N_f, 1 and max(1 - 6/N_f, 0.05) (c = ``ratio_per_fraction``,
+    the signal ratio per unit of F), found by bisection on the monotone F; the last
+    runs to min(8.5σ_t, size + 5w). See the module docstring.
 
     Args:
         scene: a Gaussian-beam scene with a rectangle or an untilted circle.
@@ -145,54 +168,41 @@ def offset_fraction_nodes(scene, range_m, w2, ratio_per_fraction):
     n = cfg.jitter_nodes
     sigma = p["jitter_rad"] * range_m
     w = jnp.sqrt(w2)
-    nf = p["threshold_factor"]
     c = ratio_per_fraction
     dtype = jnp.result_type(w, sigma, c)
-    f_hi = (1.0 + 6.0 / nf) / c
-    f_lo = jnp.maximum(1.0 - 6.0 / nf, 0.0) / c
+    levels = _levels(p["threshold_factor"], c)
     if isinstance(scene.target, RectangleTarget):
-        return _rectangle_nodes(scene.target, w, sigma, f_hi, f_lo, n, dtype)
-    return _disc_nodes(p["radius_m"], w, sigma, f_hi, f_lo, n, dtype)
+        return _rectangle_nodes(scene.target, w, sigma, levels, n, dtype)
+    return _disc_nodes(p["radius_m"], w, sigma, levels, n, dtype)
 
 
 #: 2φ(z): the density of an axis offset, both signs.
 _GAUSS = math.sqrt(2.0 / math.pi)
 
 
-def _rectangle_nodes(target, w, sigma, f_hi, f_lo, n, dtype):
+def _rectangle_nodes(target, w, sigma, levels, n, dtype):
     """offset_fraction_nodes on a rectangle: x nodes, then y nodes given each x."""
-    a, b = target.a, target.b
-    a, b, w, sigma, f_hi, f_lo = jnp.broadcast_arrays(a, b, w, sigma, f_hi, f_lo)
+    a, b, w, sigma, *levels = jnp.broadcast_arrays(target.a, target.b, w, sigma, *levels)
     fy0 = jsp_special.erf(math.sqrt(2.0) * b / w)  # the largest y factor
     x_end = a + _EDGE * w
 
     def fx_of(x):
         return _edge_fraction(a, x, w)
 
-    ex = _edges(
-        sigma,
-        x_end,
-        _invert_decreasing(fx_of, f_hi / fy0, x_end),
-        _invert_decreasing(fx_of, f_lo / fy0, x_end),
-    )
+    ex = _edges(sigma, x_end, [_invert_decreasing(fx_of, lv / fy0, x_end) for lv in levels])
     zx, wx = _rule(ex, n, dtype)
     fx = _edge_fraction(a[..., None], sigma[..., None] * zx, w[..., None])
     px = _normalised(_GAUSS * jnp.exp(-0.5 * jnp.square(zx)) * wx, ex, "gauss")
-    # y given each x node: its own step, where fx·fy crosses the levels
-    tiny = jnp.finfo(dtype).tiny
-    fxs = jnp.maximum(fx, tiny)
+    # y given each x node: its own crossings, where fx·fy crosses the levels
+    fxs = jnp.maximum(fx, jnp.finfo(dtype).tiny)
     b_, w_, s_ = (v[..., None] for v in (b, w, sigma))
     y_end = b_ + _EDGE * w_
+    y_hi = jnp.broadcast_to(y_end, fx.shape)
 
     def fy_of(y):
         return _edge_fraction(b_, y, w_)
 
-    ey = _edges(
-        s_,
-        y_end,
-        _invert_decreasing(fy_of, f_hi[..., None] / fxs, jnp.broadcast_to(y_end, fx.shape)),
-        _invert_decreasing(fy_of, f_lo[..., None] / fxs, jnp.broadcast_to(y_end, fx.shape)),
-    )
+    ey = _edges(s_, y_end, [_invert_decreasing(fy_of, lv[..., None] / fxs, y_hi) for lv in levels])
     zy, wy = _rule(ey, n, dtype)  # (..., Kx, Ky)
     fy = _edge_fraction(b_[..., None], s_[..., None] * zy, w_[..., None])
     py = _normalised(_GAUSS * jnp.exp(-0.5 * jnp.square(zy)) * wy, ey, "gauss")
@@ -202,21 +212,16 @@ def _rectangle_nodes(target, w, sigma, f_hi, f_lo, n, dtype):
     return frac.reshape(shape), prob.reshape(shape)
 
 
-def _disc_nodes(r, w, sigma, f_hi, f_lo, n, dtype):
+def _disc_nodes(r, w, sigma, levels, n, dtype):
     """offset_fraction_nodes on an untilted circle: radial nodes (Rayleigh offset)."""
-    r, w, sigma, f_hi, f_lo = jnp.broadcast_arrays(r, w, sigma, f_hi, f_lo)
+    r, w, sigma, *levels = jnp.broadcast_arrays(r, w, sigma, *levels)
     m = 2 * n
     x_end = r + _EDGE * w
 
     def f_of(rho):
         return _disc_fraction(r, rho, w, m, dtype)
 
-    edges = _edges(
-        sigma,
-        x_end,
-        _invert_decreasing(f_of, f_hi, x_end),
-        _invert_decreasing(f_of, f_lo, x_end),
-    )
+    edges = _edges(sigma, x_end, [_invert_decreasing(f_of, lv, x_end) for lv in levels])
     zt, wt = _rule(edges, n, dtype)  # radial, in units of σ_t
     rho = sigma[..., None] * zt
     frac = _disc_fraction(r[..., None], rho, jnp.broadcast_to(w[..., None], rho.shape), m, dtype)

@@ -16,10 +16,13 @@ Metrology Toolbox, Appendix A):
   Ciddor's CO₂ factor 1 + 0.534e-6 (x - 450) (our choice, exact at 450 ppm).
 
 The saturation vapour pressure is IAPWS (1997) over water at t ≥ 0 °C and over ice
-(IAPWS 2008) below, as in NIST's calculator. Both equations give the **phase** index,
-as V and NIST quote it; a pulse travels at the group velocity, whose index
-:func:`air_group_index` gives (n_g - n = 1.3e-6 at 1534 nm, 20 °C, 50 % RH: more than
-V's 1 °C sensitivity).
+(IAPWS 2008) below, as in NIST's calculator. Both equations give the **phase** index n,
+as V and NIST quote it. A pulse's envelope, whose round trip a time-of-flight LRF times,
+travels at the group velocity c/n_g, n_g = n - λ dn/dλ (:func:`air_group_index`; dn/dλ
+of the same equation, by jax forward mode or, in NumPy, a complex step). At 1534 nm,
+20 °C, 101.325 kPa, 50 % RH, n_g - n = 1.295e-6: 1.3 mm per km of range, more than V's
+1 °C sensitivity. A scene's weather therefore gives the group index by default
+(``[atmosphere] refractive_index_kind = "group"``); ``"phase"`` reproduces V.
 
 All functions are elementwise and differentiable (jax), or run in NumPy float64 with
 ``xp=numpy`` (the scene loader's path, so a float32 session still gets n to 1e-10).
@@ -31,6 +34,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = [
+    "REFRACTIVE_INDEX_KINDS",
     "REFRACTIVE_INDEX_MODELS",
     "air_refractive_index",
     "air_refractivity",
@@ -39,6 +43,9 @@ __all__ = [
 ]
 
 REFRACTIVE_INDEX_MODELS = ("ciddor", "edlen")
+#: Which index a scene's weather gives: the group index (time of flight, the default) or
+#: the phase index (V's and NIST's).
+REFRACTIVE_INDEX_KINDS = ("group", "phase")
 
 _T0 = 273.15  # [K]
 
@@ -123,7 +130,8 @@ def air_refractivity(
 def air_refractive_index(
     wavelength_m, temperature_c, pressure_pa, humidity, co2_ppm=450.0, *, model="ciddor", xp=None
 ):
-    """Phase refractive index n of air; float64 NumPy for Python-number inputs."""
+    """Phase refractive index n of air; float64 NumPy for Python-number inputs (the
+    group index, which sets a pulse's time of flight, is :func:`air_group_index`)."""
     import numpy as np
 
     if xp is None:
@@ -136,10 +144,30 @@ def air_refractive_index(
     )
 
 
+#: Complex-step size relative to λ: dn/dλ = Im f(λ + ih)/h has no subtraction, so it is
+#: exact to round-off for any small h (the error is O(h²)).
+_COMPLEX_STEP = 1e-20
+
+
 def air_group_index(
-    wavelength_m, temperature_c, pressure_pa, humidity, co2_ppm=450.0, *, model="ciddor"
+    wavelength_m, temperature_c, pressure_pa, humidity, co2_ppm=450.0, *, model="ciddor", xp=None
 ):
-    """Group index n_g = n - λ dn/dλ (the index a pulse's time of flight sees)."""
+    """Group index n_g = n - λ dn/dλ of air: the index a pulse's time of flight sees.
+
+    Same arguments as :func:`air_refractive_index`. With Python-number inputs (or
+    ``xp=numpy``) it runs in NumPy float64, dn/dλ by a complex step (exact to round-off);
+    otherwise in jax, dn/dλ by forward mode (differentiable, traceable).
+    """
+    import numpy as np
+
+    args = (wavelength_m, temperature_c, pressure_pa, humidity, co2_ppm)
+    if xp is None:
+        xp = np if all(isinstance(v, int | float) for v in args) else jnp
+    if xp is np:
+        lam, t_c, p_pa, h, co2 = map(np.float64, args)
+        step = _COMPLEX_STEP * lam
+        f = air_refractivity(lam + 1j * step, t_c, p_pa, h, co2, model=model, xp=np)
+        return 1.0 + f.real - lam * (f.imag / step)
 
     def n_minus_1(lam):
         return air_refractivity(lam, temperature_c, pressure_pa, humidity, co2_ppm, model=model)

@@ -45,12 +45,26 @@ __all__ = [
     "replicate",
     "pointwise_draw_index",
     "OptionError",
+    "MAX_DRAWS",
+    "MAX_CHAINS",
+    "MAX_WARMUP",
     "POINTWISE_BUDGET",
     "POINTWISE_CHUNK_VALUES",
     "pointwise_trace_counts",
 ]
 
 SAMPLERS = ("nuts", "emcee", "map")
+#: Most stored draws: chains (or emcee walkers) × draws, and each of prior_draws and
+#: laplace_draws. The posterior holds that many float64 values per scalar site (32 MB at
+#: 4e6; the reference problems have about 15 site and sample-stat variables, ~0.5 GB);
+#: 1000 times the default 4 × 1000.
+MAX_DRAWS = 4_000_000
+#: Most NUTS chains: the CLI makes one XLA host device per chain, and every chain keeps
+#: its own state, trace and compile-time copy of the program; 64 is 16 times the default.
+MAX_CHAINS = 64
+#: Most warmup (or emcee burn-in) steps per chain: each costs up to 2^max_tree_depth
+#: gradients and is not stored, so this bounds time only (1000 times the default 500).
+MAX_WARMUP = 500_000
 _SAMPLER_OPTIONS = {
     "nuts": {"dense_mass", "target_accept", "max_tree_depth", "init_at_map", "chain_method"},
     "emcee": {"walkers"},
@@ -76,6 +90,8 @@ def _check_options(sampler, likelihood, chains, draws, warmup, prior_draws, lapl
         isinstance(chains, bool) or not isinstance(chains, int) or chains < 1
     ):
         raise OptionError(f"chains must be an integer >= 1, got {chains!r}")
+    if chains is not None and chains > MAX_CHAINS:
+        raise OptionError(f"chains: at most {MAX_CHAINS}, got {chains}")
     unknown = set(kw) - _SAMPLER_OPTIONS[sampler]
     if unknown:
         allowed = ", ".join(sorted(_SAMPLER_OPTIONS[sampler])) or "none"
@@ -90,6 +106,19 @@ def _check_options(sampler, likelihood, chains, draws, warmup, prior_draws, lapl
     ):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise OptionError(f"{name} must be an integer >= {lo}, got {v!r}")
+        hi = MAX_WARMUP if name == "warmup" else MAX_DRAWS
+        if v > hi:
+            raise OptionError(f"{name}: at most {hi}, got {v}")
+    walkers = kw.get("walkers")
+    per_step = chains if chains is not None else (4 if sampler == "nuts" else 1)
+    if isinstance(walkers, int) and not isinstance(walkers, bool) and walkers > 0:
+        per_step = walkers
+    if draws * per_step > MAX_DRAWS:
+        what = "walkers" if sampler == "emcee" else "chains"
+        raise OptionError(
+            f"draws: {draws} draws × {per_step} {what} = {draws * per_step} stored draws, "
+            f"above the bound of {MAX_DRAWS}"
+        )
 
 
 def calibrate(

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import xarray as xr
 
-from lrfcal._io import atomic_write
+from lrfcal._io import atomic_netcdf
 from lrfcal.data import KIND_CENSORED, KIND_POINT, KIND_TRIAL, Observations
 from lrfcal.inference.calibrate_pointwise import (
     POINTWISE_BUDGET,
@@ -25,7 +25,27 @@ from lrfcal.inference.diagnostics import gate, identifiability
 from lrfcal.inference.model import Problem, identified_dim
 from lrfcal.version import __version__
 
-__all__ = ["assemble", "site_dims", "write_posterior", "read_posterior"]
+__all__ = [
+    "ROW_VARIABLES",
+    "assemble",
+    "row_layout",
+    "site_dims",
+    "write_posterior",
+    "read_posterior",
+]
+
+#: The variable of each row kind (its dimension) in ``observed_data``,
+#: ``posterior_predictive`` and ``log_likelihood``: one name per kind in all three groups,
+#: and observed_data holds nothing else, so arviz pairs them (LOO, LOO-PIT,
+#: ``plot_ppc_dist``). A censored row's observed ``censored_range_m`` is the geometric
+#: midpoint sqrt(lo·hi) of its interval, for predictive checks only: its likelihood is
+#: P(lo ≤ R ≤ hi), with the interval in ``constant_data`` (``range_lo_m``, ``range_hi_m``),
+#: beside the trial rows' ``range_m`` and ``shots``.
+ROW_VARIABLES = {"point": "max_range_m", "censored": "censored_range_m", "trial": "detections"}
+CENSORED_MIDPOINT_NOTE = (
+    "geometric midpoint sqrt(range_lo_m * range_hi_m) of the censored interval, for "
+    "predictive checks; the likelihood uses the interval"
+)
 
 
 def site_dims(problem: Problem) -> tuple[dict, dict]:
@@ -60,8 +80,7 @@ def _pointwise_groups(problem: Problem, post: dict, prior: dict, idx, seed: int)
     pred, ll = pointwise(problem, _flat(thin))
     sig = _flat(thin).get("sigma_obs")
     pp = _unflat(replicate(problem, pred, sig, seed + 1), chains)
-    rename = {"point": "max_range_m", "censored": "censored", "trial": "detections"}
-    loglik = _unflat({rename[k]: v for k, v in ll.items()}, chains)
+    loglik = _unflat({ROW_VARIABLES[k]: v for k, v in ll.items()}, chains)
     n_prior = next(iter(prior.values())).shape[1]
     pidx = pointwise_draw_index(n_prior, problem.obs.n, 1, None)
     pthin = {k: v[:, pidx] for k, v in prior.items()}
@@ -82,7 +101,6 @@ def _observed_and_constant(obs: Observations) -> tuple[dict, dict, dict]:
         "censored_range_m": ["censored"],
         "detections": ["trial"],
         "p_detect": ["trial"],
-        "censored": ["censored"],
         "range_lo_m": ["censored"],
         "range_hi_m": ["censored"],
         "range_m": ["trial"],
@@ -93,11 +111,13 @@ def _observed_and_constant(obs: Observations) -> tuple[dict, dict, dict]:
     if pt.size:
         observed["max_range_m"] = obs.max_range_m[pt]
     if ce.size:
-        observed["range_lo_m"] = obs.range_lo_m[ce]
-        observed["range_hi_m"] = obs.range_hi_m[ce]
+        observed["censored_range_m"] = np.sqrt(obs.range_lo_m[ce] * obs.range_hi_m[ce])
     if tr.size:
         observed["detections"] = obs.detections[tr].astype(int)
     const = {"row_kind": obs.kind}
+    if ce.size:  # the interval of each censored row: what its likelihood uses
+        const["range_lo_m"] = obs.range_lo_m[ce]
+        const["range_hi_m"] = obs.range_hi_m[ce]
     if tr.size:
         const["range_m"] = obs.range_m[tr]
         const["shots"] = obs.shots[tr].astype(int)
@@ -112,7 +132,7 @@ def _observed_and_constant(obs: Observations) -> tuple[dict, dict, dict]:
 
 
 def _attrs(problem: Problem, res, seed: int, idx) -> dict:
-    from lrfcal.provenance import scene_sha256
+    from lrfcal.provenance import absolute_path, scene_sha256
 
     obs = problem.obs
     group_labels = {c: list(labels) for c, (_codes, labels) in obs.groups.items()}
@@ -124,6 +144,7 @@ def _attrs(problem: Problem, res, seed: int, idx) -> dict:
         "scene_path": problem.scene.config.source_path,
         "scene_sha256": scene_sha256(problem.scene),
         "data_path": obs.path,
+        "data_path_absolute": absolute_path(obs.path),
         "data_sha256": obs.sha256,
         "priors_toml": "\n".join(p.to_toml() for p in problem.priors.values()),
         "priors_json": json.dumps(
@@ -196,15 +217,58 @@ def assemble(
         ].to_dataset()
         sub = sub.assign_coords(draw=np.asarray(draw_idx))
         dt[name] = xr.DataTree(sub)
+    _describe_censored(dt)
     dt.attrs.update(_attrs(problem, res, seed, idx))
     dt.attrs["gate"] = json.dumps(gate(dt))
     dt.attrs["identifiability"] = json.dumps(identifiability(dt))
     return dt
 
 
+def _describe_censored(dt: xr.DataTree) -> None:
+    """Say in its attributes what the observed ``censored_range_m`` is."""
+    if "censored_range_m" in dt["observed_data"].data_vars:
+        od = dt["observed_data"].to_dataset()
+        od["censored_range_m"].attrs["description"] = CENSORED_MIDPOINT_NOTE
+        dt["observed_data"] = xr.DataTree(od)
+
+
+def row_layout(dt: xr.DataTree) -> xr.DataTree:
+    """``dt`` with one variable per row kind (:data:`ROW_VARIABLES`) in its per-row
+    groups. A posterior whose censored log likelihood is stored under its dimension's
+    own name ``censored`` (which xarray keeps as a coordinate, not a data variable, so
+    arviz and :mod:`lrfcal.decisions.compare` do not see it) gets it as a data variable
+    ``censored_range_m``; a censored interval (``range_lo_m``, ``range_hi_m``) held in
+    observed_data moves to constant_data, and the observed ``censored_range_m`` is added
+    from it. A tree already in this layout is returned as is."""
+    if "log_likelihood" in dt.children:
+        ll = dt["log_likelihood"].to_dataset()
+        if "censored" in ll.coords and ll["censored"].dims != ("censored",):
+            var = ll["censored"].variable
+            ll = ll.drop_vars("censored")
+            ll["censored_range_m"] = var
+            od = dt["observed_data"] if "observed_data" in dt.children else None
+            if od is not None and "censored" in od.coords:
+                ll = ll.assign_coords(censored=od.coords["censored"].values)
+            dt = dt.copy()
+            dt["log_likelihood"] = xr.DataTree(ll)
+    if "observed_data" in dt.children and "range_lo_m" in dt["observed_data"].data_vars:
+        od = dt["observed_data"].to_dataset()
+        bounds = od[["range_lo_m", "range_hi_m"]]
+        od = od.drop_vars(["range_lo_m", "range_hi_m"])
+        if "censored_range_m" not in od.data_vars:
+            od["censored_range_m"] = np.sqrt(bounds["range_lo_m"] * bounds["range_hi_m"])
+        const = dt["constant_data"].to_dataset() if "constant_data" in dt.children else None
+        const = bounds if const is None else const.merge(bounds.drop_attrs())
+        dt = dt.copy()
+        dt["observed_data"] = xr.DataTree(od)
+        dt["constant_data"] = xr.DataTree(const)
+        _describe_censored(dt)
+    return dt
+
+
 def write_posterior(dt: xr.DataTree, path: str | Path) -> Path:
     """Write the DataTree to netCDF atomically: a temporary file beside it, then rename."""
-    return atomic_write(path, lambda tmp: dt.to_netcdf(tmp, engine="h5netcdf"))
+    return atomic_netcdf(path, dt)  # built in memory: a full disk is one error
 
 
 def read_posterior(path: str | Path) -> xr.DataTree:
@@ -224,4 +288,4 @@ def read_posterior(path: str | Path) -> xr.DataTree:
         ) from None
     if "scene_toml" not in dt.attrs:
         raise ValueError(f"{path}: not an lrfcal posterior (no scene_toml attribute)")
-    return dt
+    return row_layout(dt)

@@ -18,6 +18,8 @@ from lrfcal.parameters import REPORTED_VARIABLES, RIDGE_PARAMETERS
 
 __all__ = [
     "gate",
+    "gate_failures",
+    "gate_status",
     "identifiability",
     "format_report",
     "summary_table",
@@ -140,6 +142,22 @@ def gate(dt) -> dict:
                 "explores the energy poorly (heavy tails?)"
             )
     return {"passed": not failures, "failures": failures, "checks": checks}
+
+
+def gate_failures(dt) -> list[str]:
+    """The checks of :func:`gate` that ``dt``'s draws fail, in words (empty: passed).
+
+    The gate is computed from the draws themselves (not read from ``attrs["gate"]``), so
+    a posterior cut to fewer draws or chains is judged on what it holds."""
+    return list(gate(dt)["failures"])
+
+
+def gate_status(dt) -> str:
+    """:func:`gate` in one line, for an output's attributes: ``"passed"``, or
+    ``"failed: <check>; <check>"``; a MAP/Laplace fit says so after its verdict."""
+    g = gate(dt)
+    head = "passed" if g["passed"] else "failed: " + "; ".join(g["failures"])
+    return f"{head} ({g['note']})" if g.get("note") else head
 
 
 def verdict(name: str, contraction: float, context: dict) -> str:

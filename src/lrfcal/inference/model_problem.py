@@ -19,10 +19,11 @@ import numpy as np
 
 from lrfcal import schema
 from lrfcal.data import KIND_CENSORED, KIND_POINT, KIND_TRIAL, Observations
+from lrfcal.errors import LrfcalError
 from lrfcal.inference.model_params import IDENTIFYING_FIELDS
-from lrfcal.inference.priors import Prior, PriorError, default_priors
+from lrfcal.inference.priors import Prior, PriorError, check_scene, default_priors
 from lrfcal.parameters import PHYSICAL_PARAMETERS, RIDGE_PARAMETERS
-from lrfcal.rmax import DEFAULT_NEWTON_STEPS
+from lrfcal.rmax import DEFAULT_NEWTON_STEPS, check_newton_steps
 from lrfcal.scene import Scene, SceneError, with_params
 
 __all__ = [
@@ -47,7 +48,7 @@ LIKELIHOODS = ("range", "signal")
 RIDGE_ORDER_DRAWS = 4000
 
 
-class CalibrationError(ValueError):
+class CalibrationError(LrfcalError, ValueError):
     """Priors, data and scene do not fit together; the message says which."""
 
 
@@ -153,6 +154,8 @@ def _resolve_priors(scene: Scene, obs: Observations, priors) -> dict[str, Prior]
         for field, name in _FIXES.items():  # the data fix it: no default prior
             if field in obs.overrides:
                 priors.pop(name, None)
+    else:
+        check_scene(priors, scene)
     priors = dict(priors)
     for field, name in _FIXES.items():
         if field in obs.overrides and name in priors:
@@ -235,8 +238,10 @@ def build_problem(
     """Resolve scene, observations and priors into a :class:`Problem` (validates)."""
     if likelihood not in LIKELIHOODS:
         raise CalibrationError(f"likelihood must be 'range' or 'signal', got {likelihood!r}")
-    if isinstance(newton_steps, bool) or not isinstance(newton_steps, int) or newton_steps < 1:
-        raise CalibrationError(f"newton_steps must be an integer >= 1, got {newton_steps!r}")
+    try:
+        check_newton_steps(newton_steps)
+    except ValueError as e:
+        raise CalibrationError(str(e)) from None
     priors = _resolve_priors(scene, obs, priors)
     if np.any(obs.kind == KIND_TRIAL) and "threshold_factor" not in scene.params:
         raise CalibrationError(

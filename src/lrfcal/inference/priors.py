@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,9 +27,18 @@ import jax.numpy as jnp
 import numpyro.distributions as dist
 
 from lrfcal import schema
+from lrfcal.errors import LrfcalError
 from lrfcal.parameters import PARAMETERS
 
-__all__ = ["Prior", "PriorError", "parse_priors", "load_priors", "default_priors", "PARAMETERS"]
+__all__ = [
+    "Prior",
+    "PriorError",
+    "parse_priors",
+    "load_priors",
+    "default_priors",
+    "check_scene",
+    "PARAMETERS",
+]
 
 FAMILIES = {
     "uniform": ("low", "high"),
@@ -45,7 +55,7 @@ SUPPORT = {n: schema.support(n) for n in ("C", "rho", "alpha_per_km", "cos_phi")
 }
 
 
-class PriorError(ValueError):
+class PriorError(LrfcalError, ValueError):
     """A bad prior specification; names the file and the parameter.
 
     ``normal`` priors are truncated to the parameter's support (all are positive).
@@ -157,7 +167,9 @@ def make_distribution(family: str, kw: Mapping[str, float]) -> dist.Distribution
 
 
 def _check_num(v, key):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    # -max <= v <= max: finite, not NaN, and no TOML integer too large for a float
+    big = sys.float_info.max
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not -big <= v <= big:
         raise PriorError(f"{key}: expected a finite number, got {v!r}")
 
 
@@ -246,7 +258,11 @@ def parse_priors(table: Mapping, where: str = "<priors>") -> dict[str, Prior]:
 
 
 def load_priors(path: str | Path) -> dict[str, Prior]:
-    """Priors from a TOML file: a ``[priors]`` table, or the parameters at top level."""
+    """Priors from a TOML file: a ``[priors]`` table, or the parameters at top level.
+
+    A file that defines no prior (empty, only comments, an empty ``[priors]``) is a
+    PriorError: it would otherwise fix every parameter, or silently mean the defaults.
+    """
     path = Path(path)
     try:
         doc = tomllib.loads(path.read_bytes().decode("utf-8"))
@@ -259,7 +275,27 @@ def load_priors(path: str | Path) -> dict[str, Prior]:
     table = doc.get("priors", doc)
     if not isinstance(table, Mapping):
         raise PriorError(f"{path}: priors: expected a table")
+    if not table:  # an empty file (or only comments) is a mistake, not "use the defaults"
+        raise PriorError(
+            f"{path}: the file has no priors (give at least one of {', '.join(PARAMETERS)}; "
+            "for the default priors, leave out --priors)"
+        )
     return parse_priors(table, str(path))
+
+
+def check_scene(priors: Mapping[str, Prior], scene) -> None:
+    """PriorError if a prior names a parameter the scene does not model: an
+    ``alpha_per_km`` prior for a scene without ``[atmosphere]`` (a vacuum scene computes
+    no attenuation, so there is no extinction to infer; DESIGN.md, "a scene simulates
+    only what it names")."""
+    pr = priors.get("alpha_per_km")
+    if pr is not None and scene.config.atmosphere is None:
+        src = pr.source or "<priors>"
+        raise PriorError(
+            f"{src}: priors.alpha_per_km: the scene {scene.config.source_path} has no "
+            "[atmosphere] (vacuum: no extinction to infer); add an [atmosphere] table "
+            "with extinction_per_km to the scene, or drop the prior"
+        )
 
 
 def scene_priors(scene) -> dict[str, Prior] | None:
@@ -267,6 +303,11 @@ def scene_priors(scene) -> dict[str, Prior] | None:
     doc = tomllib.loads(scene.source) if scene.source else {}
     if "priors" not in doc:
         return None
+    if not doc["priors"]:
+        raise PriorError(
+            f"{scene.config.source_path}: [priors]: the table has no priors (give at least "
+            f"one of {', '.join(PARAMETERS)}, or remove the table for the default priors)"
+        )
     return parse_priors(doc["priors"], scene.config.source_path)
 
 

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from lrfcal.errors import LrfcalError
 from lrfcal.inference.model import Problem, Spec, model
 
 __all__ = [
@@ -79,7 +80,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-class SamplerError(ValueError):
+class SamplerError(LrfcalError, ValueError):
     """Bad sampler settings (one line)."""
 
 

@@ -1,0 +1,472 @@
+"""The command line when the system, not the user, fails, and at its edges: a full disk, a
+file-size limit, a closed or full standard output, Ctrl-C during start-up, a platform
+JAX cannot start, out-of-range numbers.
+
+README, "Command line" (the table of exit statuses): a system failure writing an output is one
+line naming the file and the reason, exit 1, the old file left as before and no temporary
+file; a usage mistake is one line and exit 2; Ctrl-C is exit 130 and SIGTERM 143, one
+line, from the first instant. Every error a user can meet derives from
+:class:`lrfcal.errors.LrfcalError`, so none escapes as a traceback.
+"""
+
+from __future__ import annotations
+
+import errno
+import importlib
+import inspect
+import os
+import pathlib
+import pkgutil
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import pytest
+from conftest import DATA, MODELS, ROOT
+
+from lrfcal.cli import main
+
+SCENE = MODELS / "kruapech2010.toml"
+PRIORS = MODELS / "kruapech2010_priors.toml"
+REF_A = DATA / "ref_a_kruapech_visibility.csv"
+#: numpyro samples in this module (a MAP calibration): standard promotion (conftest.py)
+DTYPE_PROMOTION = "standard"
+
+pytestmark = pytest.mark.usefixtures("shared_compile_cache")
+
+
+def _one_error_line(err: str) -> str:
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def _usage_error(capsys, argv, *names) -> str:
+    """argv is refused before any work: exit 2, one line naming each of names."""
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse's own exit (a bad flag value)
+        rc = e.code
+    out, err = capsys.readouterr()
+    assert rc == 2, (out, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    for name in names:
+        assert str(name) in lines[0], (name, lines[0])
+    return lines[0]
+
+
+def _env(**extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(extra)
+    return env
+
+
+def _popen(argv, **kw) -> subprocess.Popen:
+    """A child with SIGINT at its default disposition even when this test run inherited
+    it ignored (a background CI job): a handled signal is reset to the default at exec
+    (tests/test_cli.py, test_sigint_to_the_console_script_during_calibration)."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen(argv, **kw)
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _console_script() -> str:
+    exe = shutil.which("lrfcal", path=str(pathlib.Path(sys.executable).parent))
+    assert exe, "the lrfcal console script is installed beside the interpreter"
+    return exe
+
+
+# ------------------------------------------------------------------ one error base
+def _lrfcal_modules():
+    import lrfcal
+
+    for info in pkgutil.walk_packages(lrfcal.__path__, "lrfcal."):
+        if info.name.endswith("__main__"):
+            continue  # running it is the command line itself
+        yield importlib.import_module(info.name)
+
+
+def test_every_error_class_derives_from_lrfcal_error():
+    from lrfcal.errors import LrfcalError, LrfcalWarning
+
+    errors, warns = [], []
+    for mod in _lrfcal_modules():
+        for _name, obj in inspect.getmembers(mod, inspect.isclass):
+            if obj.__module__ != mod.__name__ or not issubclass(obj, Exception):
+                continue  # BaseException-only classes are signals, not errors
+            (warns if issubclass(obj, Warning) else errors).append(obj)
+    assert len(errors) >= 10 and len(warns) >= 3  # the package's own, found by the walk
+    stray = [f"{c.__module__}.{c.__qualname__}" for c in errors if not issubclass(c, LrfcalError)]
+    assert stray == [], stray
+    assert [c.__qualname__ for c in warns if not issubclass(c, LrfcalWarning)] == []
+
+
+def test_lrfcal_error_keeps_the_standard_bases():
+    from lrfcal.errors import ForecastError, LrfcalError
+    from lrfcal.scene import SceneError
+
+    assert issubclass(SceneError, ValueError) and issubclass(SceneError, LrfcalError)
+    assert issubclass(ForecastError, ValueError)
+    with pytest.raises(ValueError):
+        raise SceneError("x")
+
+
+def test_a_new_error_type_is_one_line_not_a_traceback(capsys, monkeypatch):
+    from lrfcal.cli import range as range_cmd
+    from lrfcal.errors import LrfcalError
+
+    class SomeNewError(LrfcalError, RuntimeError):
+        pass
+
+    def boom(args):
+        raise SomeNewError("line one\nline two")
+
+    monkeypatch.setattr(range_cmd, "run", boom)
+    rc = main(["range", str(SCENE)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert _one_error_line(err) == "error: line one (...)"
+
+
+def test_cli_module_imports_nothing_heavy():
+    """``lrfcal.cli`` (the console script's import) loads neither JAX nor numpy, so that
+    main() installs the signal handlers before anything slow starts."""
+    code = "import sys, lrfcal.cli; print(sorted({'jax', 'numpy'} & set(sys.modules)))"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+# ------------------------------------------------------------------ out-of-range numbers
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["calibrate", SCENE, REF_A, "--seed", str(2**70), "--out", "{t}/p.nc"], ["--seed"]),
+        (["calibrate", SCENE, REF_A, "--seed", "-5", "--out", "{t}/p.nc"], ["--seed"]),
+        (["simulate", SCENE, "--n", "3", "--seed", str(2**32), "--out", "{t}/d.csv"], ["--seed"]),
+        (["sbc", SCENE, "--n-sims", "1", "--seed", "-1", "--out", "{t}/s"], ["--seed"]),
+        (
+            ["calibrate", SCENE, REF_A, "--pointwise-draws", "-1", "--out", "{t}/p.nc"],
+            ["--pointwise-draws"],
+        ),
+        (["report", "{t}/p.nc", "--timeout", "-5", "--out", "{t}/r.html"], ["--timeout"]),
+        (["simulate", SCENE, "--n", "3", "--sigma-obs", "nan", "--out", "{t}/d.csv"], ["--sigma"]),
+        (["simulate", SCENE, "--n", "3", "--sigma-obs", "-0.1", "--out", "{t}/d.csv"], ["--sigma"]),
+        (
+            ["simulate", SCENE, "--n", "0", "--trials", "3000", "--shots", "0", "--out", "{t}/d"],
+            ["--shots"],
+        ),
+    ],
+)
+def test_out_of_range_numbers_are_refused_naming_the_flag(capsys, tmp_path, argv, names):
+    (tmp_path / "p.nc").write_bytes(b"x")
+    line = _usage_error(capsys, [str(a).format(t=tmp_path) for a in argv], *names)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"], line
+
+
+def test_seed_range_is_what_every_generator_accepts():
+    """0 <= seed < 2**32: numpy's RandomState (emcee's generator) takes no more; JAX's
+    PRNGKey and numpy's default_rng take every seed in that range (seed + 2 included)."""
+    import jax
+    import numpy as np
+
+    from lrfcal.cli.common import SEED_MAX
+
+    assert SEED_MAX == 2**32 - 1
+    for s in (0, SEED_MAX):
+        np.random.RandomState(s), np.random.default_rng(s), jax.random.PRNGKey(s + 2)
+    with pytest.raises(ValueError):
+        np.random.RandomState(SEED_MAX + 1)
+    with pytest.raises(ValueError):
+        np.random.default_rng(-1)
+
+
+# ------------------------------------------------------------------ output paths
+def test_simulate_truth_file_that_is_a_folder_is_refused_before_any_work(capsys, tmp_path):
+    (tmp_path / "d.csv.truth.json").mkdir()
+    out = tmp_path / "d.csv"
+    _usage_error(
+        capsys, ["simulate", SCENE, "--n", "3", "--out", out], "d.csv.truth.json", "folder"
+    )
+    assert not out.exists()
+
+
+def test_sbc_output_inside_its_folder_that_is_a_folder_is_refused(capsys, tmp_path):
+    (tmp_path / "sbc" / "sbc_ranks.csv").mkdir(parents=True)
+    argv = ["sbc", SCENE, "--n-sims", "1", "--draws", "10", "--out", tmp_path / "sbc"]
+    _usage_error(capsys, argv, "sbc_ranks.csv", "folder")
+    assert [p.name for p in (tmp_path / "sbc").iterdir()] == ["sbc_ranks.csv"]
+
+
+# ------------------------------------------------------------------ a write that fails
+@pytest.mark.parametrize(
+    ("code", "words"),
+    [
+        (errno.ENOSPC, "no space left on device"),
+        (errno.EFBIG, "file too large"),
+        (errno.EACCES, "permission denied"),
+        (errno.EROFS, "read-only file system"),
+        (errno.EIO, "input/output error"),
+    ],
+)
+def test_a_write_that_fails_for_a_system_reason(capsys, tmp_path, monkeypatch, code, words):
+    """simulate --out, its write failing half-way: one line naming the file and the
+    reason (os.strerror), exit 1, the old file as before, no temporary file."""
+    import lrfcal._io
+
+    out = tmp_path / "sim.csv"
+    out.write_text("old output\n")
+    real_write_text = pathlib.Path.write_text
+
+    def fail(self, text, *a, **kw):
+        real_write_text(self, text[:10], *a, **kw)  # half a file, then the system says no
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(lrfcal._io.Path, "write_text", fail)
+    rc = main(["simulate", str(SCENE), "--n", "3", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    line = _one_error_line(err)
+    assert line == f"error: {words} writing {out}; {out} left as before", line
+    assert out.read_text() == "old output\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim.csv"]
+
+
+@pytest.fixture
+def full_fs():
+    """A 64 KiB tmpfs (needs root and mount; else skip)."""
+    import tempfile
+
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command here")
+    where = pathlib.Path(tempfile.mkdtemp(prefix="lrfcal-full-"))
+    proc = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(where)], capture_output=True
+    )
+    if proc.returncode != 0:
+        where.rmdir()
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", str(where)], check=False)
+        where.rmdir()
+
+
+def _calibrate_argv(out) -> list[str]:
+    return ["calibrate", str(SCENE), str(REF_A), "--sampler", "map", "--no-progress"] + [
+        "--out",
+        str(out),
+    ]
+
+
+def test_posterior_writer_on_a_full_file_system(full_fs):
+    """write_posterior (and every netCDF writer) on a full disk: OutputWriteError, the old
+    file as before, no temporary file; no HDF5 file is ever opened on the disk."""
+    import numpy as np
+    import xarray as xr
+
+    from lrfcal.errors import OutputWriteError
+    from lrfcal.inference.calibrate import write_posterior
+
+    # 2 x 10^4 float64 = 160 kB of draws: more than the 64 KiB file system holds
+    dt = xr.DataTree.from_dict({"posterior": xr.Dataset({"C": ("draw", np.ones(20_000))})})
+    out = full_fs / "p.nc"
+    out.write_bytes(b"old posterior")
+    with pytest.raises(OutputWriteError) as info:
+        write_posterior(dt, out)
+    assert info.value.errno == errno.ENOSPC and info.value.exit_status == 1
+    assert str(info.value) == f"no space left on device writing {out}; {out} left as before"
+    assert out.read_bytes() == b"old posterior"
+    assert [p.name for p in full_fs.iterdir()] == ["p.nc"]
+    new = full_fs / "new.nc"
+    with pytest.raises(OutputWriteError, match=f"writing {new}; {new} not written"):
+        write_posterior(dt, new)
+    assert [p.name for p in full_fs.iterdir()] == ["p.nc"]
+
+
+@pytest.mark.slow
+def test_posterior_on_a_full_file_system(capsys, full_fs):
+    out = full_fs / "p.nc"
+    out.write_bytes(b"old posterior")
+    rc = main(_calibrate_argv(out))
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    line = _one_error_line(err)
+    assert line == f"error: no space left on device writing {out}; {out} left as before"
+    assert out.read_bytes() == b"old posterior"
+    assert [p.name for p in full_fs.iterdir()] == ["p.nc"]
+
+
+FSIZE_WRAPPER = """
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit returns EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), resource.RLIM_INFINITY))
+from lrfcal.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("limit", ["tmpfs", "rlimit"])
+def test_posterior_past_a_system_limit_in_a_real_process(tmp_path, limit, request):
+    """The real process: no HDF5 error stack, no segmentation fault at exit."""
+    if limit == "tmpfs":
+        folder = request.getfixturevalue("full_fs")
+        argv = [_console_script(), *_calibrate_argv(folder / "p.nc")]
+        words = "no space left on device"
+    else:
+        folder = tmp_path
+        argv = [sys.executable, "-c", FSIZE_WRAPPER, "20000", *_calibrate_argv(folder / "p.nc")]
+        words = "file too large"
+    out = folder / "p.nc"
+    out.write_bytes(b"old posterior")
+    cache = tmp_path / "xla"
+    proc = subprocess.run(
+        argv, capture_output=True, text=True, timeout=900, env=_env(LRFCAL_COMPILE_CACHE=str(cache))
+    )
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    line = _one_error_line(proc.stderr)
+    assert line == f"error: {words} writing {out}; {out} left as before"
+    assert "HDF5" not in proc.stderr and "h5py" not in proc.stderr, proc.stderr[-3000:]
+    assert out.read_bytes() == b"old posterior"
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".p.")) == []
+
+
+# ------------------------------------------------------------------ standard output
+class _BadStdout:
+    def __init__(self, exc):
+        self.exc = exc
+
+    def write(self, text):
+        raise self.exc
+
+    def flush(self):
+        raise self.exc
+
+
+@pytest.mark.parametrize(
+    ("exc", "rc", "words"),
+    [
+        (OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), 1, "no space left on device"),
+        (BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE)), 1, None),
+    ],
+)
+def test_standard_output_that_cannot_be_written(capsys, monkeypatch, exc, rc, words):
+    capsys.readouterr()
+    monkeypatch.setattr(sys, "stdout", _BadStdout(exc))
+    got = main(["range", str(SCENE)])
+    err = capsys.readouterr().err
+    assert got == rc, err
+    if words is None:  # a closed pipe (| head): quiet
+        assert err.strip() == "", err
+    else:
+        assert _one_error_line(err) == f"error: lrfcal range: {words} writing standard output"
+
+
+@pytest.mark.slow
+def test_standard_output_full_or_closed_in_a_real_process():
+    exe = _console_script()
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(
+            [exe, "range", str(SCENE)], stdout=full, stderr=subprocess.PIPE, text=True, env=_env()
+        )
+    assert proc.returncode == 1, proc.stderr
+    line = _one_error_line(proc.stderr)
+    assert line == "error: lrfcal range: no space left on device writing standard output"
+    # | head -1: the reader has gone when the report is written (closed before it starts)
+    p = _popen([exe, "range", SCENE], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+    p.stdout.close()
+    with p.stderr:
+        err = p.stderr.read().decode()
+    assert p.wait(timeout=300) == 1, err
+    assert err.strip() == "", err
+
+
+# ------------------------------------------------------------------ signals at start-up
+def _reach_main_seconds() -> float:
+    """How long this machine takes to start Python and import the console script's module
+    (main() installs the handlers next): before that, no program can handle a signal."""
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import lrfcal.cli"], check=True, env=_env())
+    return time.perf_counter() - t
+
+
+@pytest.mark.parametrize("delay", ["early", 3.0])
+def test_ctrl_c_during_start_up(tmp_path, delay):
+    """SIGINT just after main() has started (JAX not loaded yet) or while JAX loads (3 s):
+    exit 130, one line."""
+    out = tmp_path / "p.nc"
+    argv = [_console_script(), *_calibrate_argv(out)]
+    wait = _reach_main_seconds() + 0.1 if delay == "early" else delay
+    p = _popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+    time.sleep(wait)
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    err = err.decode()
+    if p.returncode == 0:
+        pytest.skip("the run finished before the signal")
+    assert p.returncode == 130, err
+    assert [ln for ln in err.splitlines() if ln.strip()] == [
+        f"error: lrfcal calibrate: interrupted (Ctrl-C); {out} left as before"
+    ] or [ln for ln in err.splitlines() if ln.strip()] == ["error: lrfcal: interrupted (Ctrl-C)"]
+    assert not out.exists()
+
+
+def test_sigterm_during_start_up(tmp_path):
+    wait = _reach_main_seconds() + 0.1
+    p = _popen([_console_script(), "range", str(SCENE)], stderr=subprocess.PIPE, env=_env())
+    time.sleep(wait)
+    p.send_signal(signal.SIGTERM)
+    try:
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    err = err.decode()
+    assert p.returncode == 143, err
+    assert len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
+    assert _one_error_line(err).endswith("terminated (SIGTERM)")
+
+
+# ------------------------------------------------------------------ a platform JAX lacks
+@pytest.mark.slow
+def test_a_jax_platform_that_is_not_available(tmp_path):
+    import jax
+
+    if any(d.platform == "gpu" for d in jax.devices()):
+        pytest.skip("this machine has a GPU")
+    proc = subprocess.run(
+        [_console_script(), "range", str(SCENE)],
+        capture_output=True,
+        text=True,
+        env=_env(JAX_PLATFORMS="cuda"),
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 2, proc.stderr
+    line = _one_error_line(proc.stderr)
+    assert "JAX_PLATFORMS=cuda" in line and "JAX_PLATFORMS=cpu" in line, line
+    assert "not available" in line, line
+
+
+def test_warning_classes_are_still_warnings():
+    from lrfcal.errors import LrfcalWarning
+    from lrfcal.precision import Float32Warning
+
+    assert issubclass(Float32Warning, UserWarning) and issubclass(Float32Warning, LrfcalWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warnings.warn("x", Float32Warning, stacklevel=1)
+    assert caught and caught[0].category is Float32Warning
