@@ -293,3 +293,74 @@ def test_a_400_digit_prior_argument_names_the_argument(tmp_path):
     with pytest.raises(PriorError) as info:
         load_priors(path)
     assert "priors.C.high" in str(info.value)
+
+
+def test_cli_simulate_bounds_name_the_flag(capsys, tmp_path):
+    from lrfcal.simulate import MAX_ROWS
+
+    out = tmp_path / "s.csv"
+    line = _one_error(
+        capsys,
+        ["simulate", SCENE, "--n", "1", "--censored", str(MAX_ROWS), "--out", out],
+        "--censored: ", str(MAX_ROWS),
+    )  # fmt: skip
+    assert "--n" not in line.replace("--n-", "")
+    _one_error(
+        capsys, ["simulate", SCENE, "--n", str(MAX_ROWS + 1), "--out", out], "--n: ", str(MAX_ROWS)
+    )
+    assert not out.exists()
+
+
+def _usage(capsys, argv, *names) -> str:
+    """A count above its bound: argparse refuses it, one line naming the flag, exit 2."""
+    with pytest.raises(SystemExit) as info:
+        main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert info.value.code == 2 and len(lines) == 1 and lines[0].startswith("error: "), err
+    for name in names:
+        assert str(name) in lines[0], (name, lines[0])
+    return lines[0]
+
+
+def _count_cases():
+    from lrfcal import counts
+
+    post = ["{t}/p.nc"]
+    design = [*post, "--require", "R_max>=3km", "--vary", "receiver.efficiency=0.1:0.9"]
+    plan = [*post, "--candidates", DATA / "plan_candidates_example.csv"]
+    return [
+        (["design", *design, "--n-grid"], counts.MAX_DESIGN_GRID),
+        (["design", *design, "--n-curve"], counts.MAX_DESIGN_CURVE),
+        (["plan", *plan, "--inner-draws"], counts.MAX_PLAN_DRAWS),
+        (["plan", *plan, "--outer-draws"], counts.MAX_PLAN_DRAWS),
+        (["plan", *plan, "--max-draws"], counts.MAX_PLAN_DRAWS),
+        (["plan", *plan, "--top"], counts.MAX_PLAN_CANDIDATES),
+        (["plan", *plan, "--seed"], 2**32 - 1),
+        (["sbc", SCENE, "--out", "{t}/s", "--n-sims"], counts.MAX_SBC_SIMS),
+        (["sbc", SCENE, "--out", "{t}/s", "--n-sims", "1", "--draws"], counts.MAX_SBC_DRAWS),
+        (["report", *post, "--out", "{t}/r.html", "--timeout"], counts.MAX_REPORT_TIMEOUT_S),
+    ]
+
+
+@pytest.mark.parametrize("case", range(10))
+def test_cli_counts_above_their_bound_are_refused(capsys, tmp_path, case):
+    argv, hi = _count_cases()[case]
+    (tmp_path / "p.nc").write_bytes(b"x")
+    argv = [str(a).format(t=tmp_path) for a in argv]
+    _usage(capsys, [*argv, hi + 1], argv[-1], str(hi))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.nc"]
+
+
+def test_plan_candidate_rows_are_bounded(tmp_path):
+    from lrfcal.counts import MAX_PLAN_CANDIDATES
+    from lrfcal.decisions.target import PlanError, load_candidates
+
+    path = tmp_path / "c.csv"
+    path.write_text("range_m,shots\n" + "1000,10\n" * (MAX_PLAN_CANDIDATES + 1))
+    with pytest.raises(PlanError) as info:
+        load_candidates(path)
+    msg = str(info.value)
+    assert (
+        "c.csv" in msg and str(MAX_PLAN_CANDIDATES + 1) in msg and str(MAX_PLAN_CANDIDATES) in msg
+    )

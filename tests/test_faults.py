@@ -470,3 +470,140 @@ def test_warning_classes_are_still_warnings():
         warnings.simplefilter("always")
         warnings.warn("x", Float32Warning, stacklevel=1)
     assert caught and caught[0].category is Float32Warning
+
+
+# ------------------------------------------------------------------ library warnings
+def _flat_top_rectangle(tmp_path) -> pathlib.Path:
+    """The reference scene with a flat-top beam on a 2.3 m square and no
+    flat_top_overlap: loading it warns (tests/test_scene.py, FLAT_TOP_RECT)."""
+    text = SCENE.read_text(encoding="utf-8")
+    text = text.replace('beam = "gaussian"', 'beam = "flat_top"')
+    text = text.replace('shape = "circle"', 'shape = "rectangle"')
+    text = text.replace("radius_m = 1.15", "width_m = 2.3\nheight_m = 2.3\n#")
+    path = tmp_path / "flat_top.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_a_library_warning_is_one_line(capsys, tmp_path, monkeypatch):
+    import lrfcal
+    import lrfcal.range_report
+
+    monkeypatch.setattr(lrfcal.range_report, "range_report", lambda *a, **k: "report")
+    scene = _flat_top_rectangle(tmp_path)  # the warning comes from loading it
+    before = warnings.showwarning
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")  # what the console script gets
+        rc = main(["range", str(scene)])
+        assert warnings.showwarning is before  # restored after the command
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("warning: "), err
+    assert str(scene) in lines[0] and "flat_top_overlap" in lines[0]
+    assert lrfcal.FlatTopOverlapWarning.__name__ not in lines[0]  # no file:line: Class:
+
+
+def test_another_library_warning_keeps_its_class(capsys, monkeypatch):
+    from lrfcal.cli import range as range_cmd
+
+    def noisy(args):
+        warnings.warn("first line\nsecond line", RuntimeWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(range_cmd, "run", noisy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")
+        assert main(["range", str(SCENE)]) == 0
+    err = capsys.readouterr().err
+    assert err.splitlines() == ["warning: RuntimeWarning: first line (...)"], err
+
+
+def test_every_netcdf_writer_is_atomic():
+    """Every netCDF output is built in memory and renamed into place (lrfcal._io,
+    atomic_netcdf): HDF5 writing a file itself can crash on a full disk."""
+    src = ROOT / "src" / "lrfcal"
+    found = [
+        f"{p.relative_to(src)}:{n}"
+        for p in sorted(src.rglob("*.py"))
+        if p.name != "_io.py"
+        for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if ".to_netcdf(" in line
+    ]
+    assert found == [], found
+
+
+# ------------------------------------------------------------------ light parser
+def test_building_the_parser_imports_nothing_heavy():
+    """``lrfcal --help`` and every ``lrfcal CMD --help`` build the whole parser: no JAX,
+    numpy, scipy, xarray or pandas, so the help is instant and Ctrl-C during start-up
+    finds main()'s handlers."""
+    code = (
+        "import sys, lrfcal.cli\n"
+        "ap = lrfcal.cli.build_parser()\n"
+        "sub = next(a for a in ap._actions if a.dest == 'cmd')\n"
+        "for p in sub.choices.values(): p.format_help()\n"
+        "print(sorted({'jax', 'numpy', 'scipy', 'xarray', 'pandas'} & set(sys.modules)))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def test_help_defaults_are_the_ones_the_code_uses(capsys):
+    """The defaults --help shows are the library's (one definition, lrfcal.counts)."""
+    from lrfcal import counts, rmax
+
+    design = importlib.import_module("lrfcal.decisions.design")
+    plan = importlib.import_module("lrfcal.decisions.plan")
+
+    assert rmax.DEFAULT_NEWTON_STEPS is counts.DEFAULT_NEWTON_STEPS
+    assert rmax.MAX_NEWTON_STEPS is counts.MAX_NEWTON_STEPS
+    assert plan.DEFAULTS is counts.PLAN_DEFAULTS and plan.METHODS is counts.PLAN_METHODS
+    assert design.DEFAULT_GRID == counts.DESIGN_DEFAULT_GRID
+    sig = inspect.signature(design.design).parameters
+    assert sig["n_curve"].default == counts.DESIGN_DEFAULT_CURVE
+    with pytest.raises(SystemExit):
+        main(["range", "--help"])
+    assert f"the solver's, {counts.DEFAULT_NEWTON_STEPS})" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ every command's JAX
+#: argv that passes the parser and the path checks of each command (the posteriors are
+#: placeholders: the JAX set-up comes before any input is read)
+_REACHES_JAX = {
+    "range": [SCENE],
+    "calibrate": [SCENE, REF_A, "--out", "{t}/p2.nc"],
+    "simulate": [SCENE, "--n", "3", "--out", "{t}/d.csv"],
+    "forecast": ["{t}/p.nc"],
+    "report": ["{t}/p.nc", "--out", "{t}/r.html"],
+    "sbc": [SCENE, "--n-sims", "1", "--out", "{t}/s"],
+    "bench": ["--out", "{t}/b"],
+    "demo": ["--out", "{t}/demo"],
+    "compare": ["{t}/p.nc", "{t}/p.nc"],
+    "design": ["{t}/p.nc", "--require", "R_max>=3km", "--vary", "receiver.efficiency=0.1:0.9"],
+    "plan": ["{t}/p.nc", "--candidates", str(DATA / "plan_candidates_example.csv")],
+}
+
+
+def test_every_command_sets_up_jax_first(capsys, tmp_path, monkeypatch):
+    """Each command goes through setup_jax (float64, the platform check: one line for
+    ``JAX_PLATFORMS=cuda`` without a GPU) before it reads its inputs."""
+    from lrfcal.cli import command_modules
+    from lrfcal.cli.common import UserError
+
+    names = [m.__name__.rsplit(".", 1)[1] for m in command_modules()]
+    assert sorted(names) == sorted(_REACHES_JAX)  # a new command joins the table
+
+    def refuse(devices: int = 1) -> None:
+        raise UserError("the JAX set-up ran")
+
+    for mod in command_modules():
+        monkeypatch.setattr(mod, "setup_jax", refuse)
+    (tmp_path / "p.nc").write_bytes(b"x")
+    for name, argv in _REACHES_JAX.items():
+        rc = main([name, *(str(a).format(t=tmp_path) for a in argv)])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.strip() == "error: the JAX set-up ran", (name, err)

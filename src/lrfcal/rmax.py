@@ -41,6 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from lrfcal.counts import DEFAULT_NEWTON_STEPS, MAX_NEWTON_STEPS
 from lrfcal.effects.atmosphere import extinction_per_m
 from lrfcal.effects.closed_form import BRACKETS
 from lrfcal.effects.closed_form import log_overfill_range as _log_of
@@ -70,18 +71,7 @@ __all__ = [
     "check_finite_root",
 ]
 
-#: Newton steps after the closed-form start; `lrfcal bench` shows the error per step.
-#: Four reach round-off on the whole hard-case catalogue (thin ellipses, fog, gains to
-#: 1e-30) and the fuzz tests; the fifth is a margin (each step costs ~10 % of a solve).
-DEFAULT_NEWTON_STEPS = 5
-#: Most Newton steps a solve accepts. The steps are unrolled into the compiled program,
-#: so compile time grows with them (measured, `lrfcal range models/composite_haze.toml
-#: --pd 0.9`, 2 shared CPU cores: 25 s at 5 steps, 36 s at 50, 116 s at 200, i.e.
-#: 0.25-0.5 s per step). No float64 solve needs more than 64: a step that is not a
-#: Newton step bisects the bracket in log R, whose width is below 2^10 (log R within
-#: ±354 for any R with a finite R²), and 53 halvings take a width of 2^10 below one ulp
-#: of log R (2^-43 at |log R| < 2^10); 64 leaves a margin of 11.
-MAX_NEWTON_STEPS = 64
+# DEFAULT_NEWTON_STEPS and MAX_NEWTON_STEPS, with their derivation: lrfcal.counts
 
 
 def check_newton_steps(newton_steps) -> int:

@@ -16,10 +16,11 @@ import importlib
 import os
 import pkgutil
 import sys
+import warnings
 
 from lrfcal.cli.common import EXIT_USER, UserError, one_line
 from lrfcal.cli.paths import PATH_RULES, check_paths, output_files
-from lrfcal.errors import LrfcalError
+from lrfcal.errors import LrfcalError, LrfcalWarning
 
 # Nothing here imports JAX or numpy at module import: the console script imports this
 # module, and main() must install its signal handling before anything slow starts.
@@ -131,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     stdout = sys.stdout
     sys.stdout = _Stdout(stdout)
+    showwarning = warnings.showwarning
+    warnings.showwarning = _show_warning
     args = None
     try:
         args = build_parser().parse_args(argv)
@@ -154,8 +157,23 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILED
     finally:
         sys.stdout = stdout
+        warnings.showwarning = showwarning
         for signum, old in handlers.items():
             signal.signal(signum, old)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning while a command runs: one line, ``warning: <message>`` on stderr (an
+    lrfcal warning's message names its file or field); another library's warning keeps
+    its class name, ``warning: <Class>: <message>``. No source line, no file:line."""
+    text = one_line(str(message))
+    if not issubclass(category, LrfcalWarning):
+        text = f"{category.__name__}: {text}"
+    stream = sys.stderr if file is None else file
+    try:
+        stream.write(f"warning: {text}\n")
+    except (AttributeError, OSError):
+        pass  # stderr gone: a warning cannot be shown, as in warnings.showwarning
 
 
 def _install(new: dict) -> dict:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
+    bounded_int,
     check_gate,
     check_scene,
     forecast_provenance,
@@ -16,7 +17,12 @@ from lrfcal.cli.common import (
     setup_jax,
 )
 from lrfcal.cli.paths import FIGURE
-from lrfcal.schema import RANGE_UNITS
+from lrfcal.counts import (
+    DESIGN_DEFAULT_CURVE,
+    DESIGN_DEFAULT_GRID,
+    MAX_DESIGN_CURVE,
+    MAX_DESIGN_GRID,
+)
 
 PATHS = (("posterior", "scene"), (("out", (".csv", ".nc")), ("plot", FIGURE)), None, ())
 
@@ -55,6 +61,8 @@ def field_unit(field: str) -> str:
 def format_design(ds) -> str:
     """The answer in words (one variable) or the trade-off table (two variables)."""
     import numpy as np
+
+    from lrfcal.schema import RANGE_UNITS
 
     f, unit = ds.attrs["solved_field"], ds.attrs["bound_unit"]
     scale, uname = (1.0 / RANGE_UNITS["km"], " km") if unit == "m" else (1.0, "")
@@ -111,6 +119,8 @@ def _gradient_column(ds) -> tuple[str, str]:
 def design_table(ds):
     """One row per answer (one variable: one row; two: one per curve point)."""
     import pandas as pd
+
+    from lrfcal.schema import RANGE_UNITS
 
     d = ds if "curve" in ds.dims else ds.expand_dims("curve")
     q = {f"margin_q{int(round(100 * v)):02d}": d.margin_quantiles.sel(quantile=v).values
@@ -234,8 +244,17 @@ def add_parser(sub) -> None:
     g.add_argument("--visibility-km", type=float, metavar="V")
     p.add_argument("--group", nargs="+", metavar="COL=LABEL", help="label or new per column")
     p.add_argument("--max-draws", type=int_at_least(1), default=4000)
-    p.add_argument("--n-grid", type=int_at_least(2), help="grid over the bounds (default 17)")
-    p.add_argument("--n-curve", type=int_at_least(2), default=21, help="trade-off points")
+    p.add_argument(
+        "--n-grid",
+        type=bounded_int("--n-grid", 2, MAX_DESIGN_GRID),
+        help=f"grid over the bounds (default {DESIGN_DEFAULT_GRID}, at most {MAX_DESIGN_GRID})",
+    )
+    p.add_argument(
+        "--n-curve",
+        type=bounded_int("--n-curve", 2, MAX_DESIGN_CURVE),
+        default=DESIGN_DEFAULT_CURVE,
+        help=f"trade-off points (default {DESIGN_DEFAULT_CURVE}, at most {MAX_DESIGN_CURVE})",
+    )
     p.add_argument("--newton-steps", type=int, help="R_max / R_p solver steps")
     p.add_argument("--out", help="F.csv (one row per answer) or F.nc (the whole Dataset)")
     p.add_argument("--plot", help="figure, e.g. F.png")

@@ -15,7 +15,6 @@ from lrfcal.cli.common import (
     forecast_provenance,
     setup_jax,
 )
-from lrfcal.schema import RANGE_UNITS
 
 PATHS = (
     ("posterior", "scene", "climatology"),
@@ -27,6 +26,8 @@ PATHS = (
 
 def _ranges_km(text: str):
     import numpy as np
+
+    from lrfcal.schema import RANGE_UNITS
 
     parts = text.split(":")
     if len(parts) != 3:
@@ -131,6 +132,7 @@ def run(args) -> int:
         write_forecast,
     )
     from lrfcal.forecast import forecast as run_forecast
+    from lrfcal.schema import RANGE_UNITS
 
     out = _check_options(args)
     overrides = _overrides(args)

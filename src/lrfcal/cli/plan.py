@@ -5,13 +5,15 @@ from __future__ import annotations
 
 from lrfcal.cli.common import (
     UserError,
+    bounded_int,
     check_gate,
     check_scene,
     forecast_provenance,
-    int_at_least,
+    seed_arg,
     setup_jax,
 )
 from lrfcal.cli.paths import FIGURE
+from lrfcal.counts import MAX_PLAN_CANDIDATES, MAX_PLAN_DRAWS, PLAN_DEFAULTS, PLAN_METHODS
 
 PATHS = (
     ("posterior", "scene", "candidates"),
@@ -63,7 +65,6 @@ def run(args) -> int:
 
 
 def add_parser(sub) -> None:
-    from lrfcal.decisions.plan import DEFAULTS, METHODS
 
     p = sub.add_parser("plan", help="the next trial to run: candidates ranked by information")
     p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")
@@ -83,22 +84,33 @@ def add_parser(sub) -> None:
         help="rmax[:FIELD=V,...] (default: log R_max at the scene's condition), "
         "r_pd:P[,FIELD=V,...], or eig (information gain on log C·ρ·cos φ and α)",
     )
-    p.add_argument("--method", choices=METHODS, default="nmc", help="nested MC or Bayes linear")
+    p.add_argument(
+        "--method", choices=PLAN_METHODS, default="nmc", help="nested MC or Bayes linear"
+    )
     p.add_argument(
         "--inner-draws",
-        type=int_at_least(2),
-        default=DEFAULTS["inner_draws"],
+        type=bounded_int("--inner-draws", 2, MAX_PLAN_DRAWS),
+        default=PLAN_DEFAULTS["inner_draws"],
         help="nested MC: draws reweighted per simulated outcome",
     )
     p.add_argument(
         "--outer-draws",
-        type=int_at_least(2),
-        default=DEFAULTS["outer_draws"],
+        type=bounded_int("--outer-draws", 2, MAX_PLAN_DRAWS),
+        default=PLAN_DEFAULTS["outer_draws"],
         help="nested MC: simulated outcomes",
     )
-    p.add_argument("--max-draws", type=int_at_least(4), default=DEFAULTS["max_draws"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--top", type=int_at_least(1), metavar="K", help="print/plot the best K")
+    p.add_argument(
+        "--max-draws",
+        type=bounded_int("--max-draws", 4, MAX_PLAN_DRAWS),
+        default=PLAN_DEFAULTS["max_draws"],
+    )
+    p.add_argument("--seed", type=seed_arg(), default=0, help="0 <= seed < 2**32")
+    p.add_argument(
+        "--top",
+        type=bounded_int("--top", 1, MAX_PLAN_CANDIDATES, "at most the candidate rows"),
+        metavar="K",
+        help="print/plot the best K",
+    )
     p.add_argument("--out", help="F.csv (the ranked table) or F.nc (the whole Dataset)")
     p.add_argument("--plot", help="ranked bar chart, e.g. F.png")
     p.add_argument(

@@ -8,10 +8,9 @@ from lrfcal.cli.common import (
     scene_with_atmosphere,
     setup_jax,
 )
-from lrfcal.range_report import range_report
-from lrfcal.rmax import DEFAULT_NEWTON_STEPS
+from lrfcal.counts import DEFAULT_NEWTON_STEPS
 
-__all__ = ["PATHS", "add_parser", "range_report", "run"]
+__all__ = ["PATHS", "add_parser", "run"]
 
 PATHS = (("scene",), (), None, ())
 
@@ -27,6 +26,8 @@ def run(args) -> int:
         except ValueError as e:
             raise UserError(f"--{e}".replace("newton_steps", "newton-steps", 1)) from None
     setup_jax()
+
+    from lrfcal.range_report import range_report
 
     scene = scene_with_atmosphere(args)
     print(range_report(scene, args.pd, newton_steps=args.newton_steps))

@@ -7,19 +7,21 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
-    int_at_least,
+    bounded_int,
+    setup_jax,
 )
+from lrfcal.counts import MAX_REPORT_TIMEOUT_S
 
 PATHS = (("posterior", "scene", "data", "priors"), (("out", (".html", ".htm")),), None, ())
 
 
 def run(args) -> int:
-    from lrfcal.report import ReportError, render_report
-
     post = Path(args.posterior)
     if not post.exists():
         raise UserError(f"{post}: no such posterior file")
+    setup_jax()  # the platform check here, not as a failed cell of the notebook
     from lrfcal.inference.calibrate import read_posterior
+    from lrfcal.report import ReportError, render_report
 
     try:  # before the notebook starts: a bad input is exit 2 naming it, not a failed cell
         dt = read_posterior(post)
@@ -59,6 +61,9 @@ def add_parser(sub) -> None:
     p.add_argument("--data", help="data file (default: the path stored in the posterior)")
     p.add_argument("--priors", help="priors file, for the reproducibility hashes")
     p.add_argument(
-        "--timeout", type=int_at_least(1), default=900, help="per-cell time limit [s] (>= 1)"
+        "--timeout",
+        type=bounded_int("--timeout", 1, MAX_REPORT_TIMEOUT_S, "seconds per cell"),
+        default=900,
+        help=f"per-cell time limit [s] (1 to {MAX_REPORT_TIMEOUT_S})",
     )
     p.set_defaults(func=run)

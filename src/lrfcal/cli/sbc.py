@@ -6,9 +6,11 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     UserError,
+    bounded_int,
     seed_arg,
     setup_jax,
 )
+from lrfcal.counts import MAX_SBC_DRAWS, MAX_SBC_SIMS
 
 PATHS = (("scene", "priors"), (), "out", ("sbc_ranks.csv", "sbc_summary.json", "sbc_ecdf.png"))
 
@@ -33,10 +35,20 @@ def run(args) -> int:
 def add_parser(sub) -> None:
     p = sub.add_parser("sbc", help="simulation-based calibration of the sampler")
     p.add_argument("scene")
-    p.add_argument("--n-sims", type=int, required=True)
+    p.add_argument(
+        "--n-sims",
+        type=bounded_int("--n-sims", 1, MAX_SBC_SIMS),
+        required=True,
+        help=f"simulations, each one NUTS fit (at most {MAX_SBC_SIMS})",
+    )
     p.add_argument("--priors")
     p.add_argument("--seed", type=seed_arg(), default=0, help="0 <= seed < 2**32")
-    p.add_argument("--draws", type=int, default=100)
+    p.add_argument(
+        "--draws",
+        type=bounded_int("--draws", 1, MAX_SBC_DRAWS),
+        default=100,
+        help=f"posterior draws each rank is taken among (at most {MAX_SBC_DRAWS})",
+    )
     p.add_argument("--out", default="sbc-results")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)

@@ -19,7 +19,13 @@ PATHS = (("scene",), (("out", (".csv",)),), None, ())
 def run(args) -> int:
     setup_jax()
     import lrfcal
-    from lrfcal.simulate import parse_conditions, simulate, write_csv_atomic, write_truth
+    from lrfcal.simulate import (
+        SimulationError,
+        parse_conditions,
+        simulate,
+        write_csv_atomic,
+        write_truth,
+    )
 
     if args.n < 0 or (args.n == 0 and not (args.trials or args.censored)):
         raise UserError(f"--n: must be >= 1 (or 0 with --trials/--censored), got {args.n}")
@@ -38,17 +44,22 @@ def run(args) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     trials = float_list("--trials", args.trials.split(","), positive=True) if args.trials else None
-    rows, tr = simulate(
-        scene,
-        args.n,
-        seed=args.seed,
-        sigma_obs=args.sigma_obs,
-        conditions=conds,
-        censored=args.censored,
-        trials=trials,
-        shots=args.shots,
-        truth=truth,
-    )
+    try:
+        rows, tr = simulate(
+            scene,
+            args.n,
+            seed=args.seed,
+            sigma_obs=args.sigma_obs,
+            conditions=conds,
+            censored=args.censored,
+            trials=trials,
+            shots=args.shots,
+            truth=truth,
+        )
+    except SimulationError as e:  # names the argument ("n: ..."): name the flag instead
+        name, sep, rest = str(e).partition(": ")
+        flag = f"--{name}" if sep and name in ("n", "censored", "trials", "shots") else ""
+        raise UserError(f"{flag}: {rest}" if flag else str(e)) from None
     out = Path(args.out)
     write_csv_atomic(
         rows,

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from lrfcal.counts import DESIGN_DEFAULT_CURVE, DESIGN_DEFAULT_GRID
 from lrfcal.decisions.design_solve import DesignError, design_axis, design_kernel, solve_rows
 from lrfcal.decisions.requirement import Requirement, parse_requirement
 from lrfcal.forecast import check_group, forecast_knobs, posterior_draws, scene_from_posterior
@@ -42,10 +43,9 @@ from lrfcal.schema import RANGE_UNITS
 
 __all__ = ["design", "DesignError", "plot_design", "MARGIN_QUANTILES", "DEFAULT_GRID"]
 
-#: Grid points over the solved variable's bounds before the Newton refine. The grid only
-#: finds the sense and the brackets (the root is refined to ``xtol``); 17 against 33
-#: changed no answer of the tests and halved the grid cost (benchmarks/design.py).
-DEFAULT_GRID = 17
+#: Grid points over the solved variable's bounds before the Newton refine (defined, with
+#: its reason, in lrfcal.counts, so that the command line shows it without loading JAX).
+DEFAULT_GRID = DESIGN_DEFAULT_GRID
 
 #: Quantiles of the per-draw margin q(x*; θ) − b reported at the design point.
 MARGIN_QUANTILES = (0.05, 0.5, 0.95)
@@ -188,7 +188,7 @@ def design(
     max_draws: int | None = 4000,
     seed: int = 0,
     n_grid: int = DEFAULT_GRID,
-    n_curve: int = 21,
+    n_curve: int = DESIGN_DEFAULT_CURVE,
     xtol: float = 1e-10,
     max_iter: int = 60,
     newton_steps: int | None = None,

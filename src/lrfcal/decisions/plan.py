@@ -71,6 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from lrfcal.counts import PLAN_DEFAULTS, PLAN_METHODS
 from lrfcal.data import KIND_POINT, KIND_TRIAL
 from lrfcal.decisions.plan_estimators import linear_scores, nmc_scores
 from lrfcal.decisions.target import (
@@ -103,10 +104,10 @@ __all__ = [
     "DEFAULTS",
 ]
 
-METHODS = ("nmc", "linear")
-#: Default knobs: inner draws (NMC reweighting / linear Fisher average), outer draws
-#: (NMC simulated outcomes) and the posterior draws taken at most.
-DEFAULTS = {"inner_draws": 500, "outer_draws": 1000, "max_draws": 4000}
+#: The methods and default knobs (inner draws, outer draws, posterior draws at most),
+#: defined in lrfcal.counts so that the command line shows them without loading JAX.
+METHODS = PLAN_METHODS
+DEFAULTS = PLAN_DEFAULTS
 
 
 # --------------------------------------------------------------------------- draws

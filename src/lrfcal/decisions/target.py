@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lrfcal.counts import MAX_PLAN_CANDIDATES
 from lrfcal.data import GROUP_COLUMNS, GroupLabels, Observations
 from lrfcal.forecast import ForecastError, check_group
 from lrfcal.scene import Scene, SceneError, resolve_field, validate_override
@@ -352,6 +353,8 @@ def load_candidates(path: str | Path, posterior=None) -> Candidates:
     stated_cols = {c: f for c, f in fields.items() if acol and f in ATMOSPHERE_FIELDS}
     known_a = [str(x) for x in known.get(acol, [])] if acol else []
     n = len(body)
+    if n > MAX_PLAN_CANDIDATES:  # before any (draws × candidates) array
+        raise PlanError(f"{path}: {n} candidate rows, above the bound of {MAX_PLAN_CANDIDATES}")
     nan = np.full(n, np.nan)
     kind = np.zeros(n, np.int32)
     range_m, shots = nan.copy(), nan.copy()
