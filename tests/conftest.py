@@ -82,11 +82,33 @@ def _test_dtype_promotion(request):
 SHARED_SESSION_FIXTURES = ("ref_posterior", "ref_posterior_path")
 
 
-@pytest.hookimpl(tryfirst=True)  # before xdist turns the marks into its group names
+#: Tests marked slow by their id (parametrized cases included): tests/slow_tests.txt.
+SLOW_IDS = ROOT / "tests" / "slow_tests.txt"
+
+
+def _mark_listed_slow(config, items):
+    listed = {
+        line.strip()
+        for line in SLOW_IDS.read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    }
+    ids = {item.nodeid for item in items}
+    if not config.args or [str(a) for a in config.args] == ["tests"]:  # the whole suite
+        stale = sorted(listed - ids)
+        if stale:
+            raise pytest.UsageError(f"tests/slow_tests.txt: no such test: {', '.join(stale)}")
+    for item in items:
+        if item.nodeid in listed:
+            item.add_marker(pytest.mark.slow)
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects and xdist reads the group marks
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist with ``--dist loadgroup`` (``make test``): each test module runs
-    whole on one worker, so its module fixtures and module-level jits compile once, and
-    all modules that use the shared posterior go to one worker, so it is fitted once."""
+    """The tests listed in tests/slow_tests.txt get the slow mark. Under pytest-xdist with
+    ``--dist loadgroup`` (``make test``): each test module runs whole on one worker, so
+    its module fixtures and module-level jits compile once, and all modules that use the
+    shared posterior go to one worker, so it is fitted once."""
+    _mark_listed_slow(config, items)
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
 

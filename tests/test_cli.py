@@ -518,3 +518,33 @@ def test_one_row_calibration_does_not_claim_identified_components(capsys, tmp_pa
         assert name in rows and "(data)" not in rows[name], rows
         assert "not separable" in rows[name] or "undetermined" in rows[name], rows[name]
     assert "1 observation" in text
+
+
+def test_version_flag_prints_the_package_version(capsys):
+    from lrfcal.version import __version__
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"lrfcal {__version__}"
+
+
+def test_python_dash_m_lrfcal_is_the_command_line():
+    import subprocess
+    import sys
+
+    from lrfcal.version import __version__
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "lrfcal", "--version"], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"lrfcal {__version__}"
+    assert importlib_metadata_version() == __version__
+
+
+def importlib_metadata_version() -> str:
+    """The installed distribution's version (pyproject reads it from lrfcal.version)."""
+    from importlib.metadata import version
+
+    return version("lrfcal")

@@ -58,7 +58,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from lrfcal.version import __version__
+
     ap = _Parser(prog="lrfcal", description=__doc__.splitlines()[0])
+    ap.add_argument("--version", action="version", version=f"lrfcal {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
     for mod in command_modules():
         name = mod.__name__.rsplit(".", 1)[1]
@@ -138,6 +141,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if handlers:
+            # Still nothing written: load the numeric stack under the exit-now handlers
+            # too. A signal raised inside an extension module's initialisation comes out
+            # as that library's ImportError (numpy even prints the signal's traceback).
+            _install(
+                {
+                    signal.SIGINT: _exit_now(EXIT_INTERRUPTED, "interrupted (Ctrl-C)", args),
+                    signal.SIGTERM: _exit_now(EXIT_TERMINATED, "terminated (SIGTERM)", args),
+                }
+            )
+            import jax  # noqa: F401
+
             _install({signal.SIGINT: signal.default_int_handler, signal.SIGTERM: _on_sigterm})
         os.environ.setdefault("MPLBACKEND", "Agg")
         status = _run(args)
@@ -155,11 +169,34 @@ def main(argv: list[str] | None = None) -> int:
             reason = os.strerror(e.error.errno).lower() if e.error.errno else str(e.error)
             print(f"error: {_prog(args)}: {reason} writing standard output", file=sys.stderr)
         return EXIT_FAILED
+    except BaseException as e:
+        # A signal whose exception a library turned into its own (an extension module
+        # that was initialising when Ctrl-C or SIGTERM arrived raises ImportError from it)
+        # is still that signal: its one line and status, not the library's traceback.
+        stop = _signal_in_chain(e)
+        if stop is None:
+            raise
+        if isinstance(stop, KeyboardInterrupt):
+            print(_stopped("interrupted (Ctrl-C)", args), file=sys.stderr)
+            return EXIT_INTERRUPTED
+        print(_stopped("terminated (SIGTERM)", args), file=sys.stderr)
+        return EXIT_TERMINATED
     finally:
         sys.stdout = stdout
         warnings.showwarning = showwarning
         for signum, old in handlers.items():
             signal.signal(signum, old)
+
+
+def _signal_in_chain(error: BaseException) -> BaseException | None:
+    """The KeyboardInterrupt or SIGTERM behind ``error`` (its cause or context), if any."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt | _Terminated):
+            return error
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -189,12 +226,12 @@ def _install(new: dict) -> dict:
     return old
 
 
-def _exit_now(status: int, what: str):
+def _exit_now(status: int, what: str, args=None):
     """A start-up signal handler: the one line, then exit ``status`` at once."""
 
     def handler(signum, frame):
         try:
-            sys.stderr.write(f"error: lrfcal: {what}\n")
+            sys.stderr.write(_stopped(what, args) + "\n")
             sys.stderr.flush()
         finally:
             os._exit(status)
