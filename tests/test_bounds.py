@@ -236,6 +236,10 @@ def test_newton_steps_are_bounded(capsys):
     scene = lrfcal.load_scene(SCENE)
     with pytest.raises(ValueError, match="newton_steps"):
         lrfcal.max_range(scene, newton_steps=MAX_NEWTON_STEPS + 1)
+    with pytest.raises(ValueError, match="newton_steps"):
+        lrfcal.max_range(scene, newton_steps=-1)
+    # 0 steps is the bracket's start alone, which the newton_steps benchmark knob times
+    assert float(lrfcal.max_range(scene, newton_steps=0).range_m) > 0
     _one_error(capsys, ["range", SCENE, "--newton-steps", "100000000"], "--newton-steps")
 
 

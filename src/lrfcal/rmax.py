@@ -74,12 +74,14 @@ __all__ = [
 # DEFAULT_NEWTON_STEPS and MAX_NEWTON_STEPS, with their derivation: lrfcal.counts
 
 
-def check_newton_steps(newton_steps) -> int:
-    """``newton_steps`` as an int in [1, :data:`MAX_NEWTON_STEPS`] (ValueError otherwise)."""
+def check_newton_steps(newton_steps, lo: int = 1) -> int:
+    """``newton_steps`` as an int in [lo, :data:`MAX_NEWTON_STEPS`] (ValueError otherwise).
+    Calibrations and the CLI need a step (``lo = 1``); :func:`max_range` also takes 0, the
+    bracket's start alone, which the accuracy-vs-time benchmark times."""
     ok = isinstance(newton_steps, int) and not isinstance(newton_steps, bool)
-    if not ok or not 1 <= newton_steps <= MAX_NEWTON_STEPS:
+    if not ok or not lo <= newton_steps <= MAX_NEWTON_STEPS:
         raise ValueError(
-            f"newton_steps: expected an integer in [1, {MAX_NEWTON_STEPS}], got {newton_steps!r}"
+            f"newton_steps: expected an integer in [{lo}, {MAX_NEWTON_STEPS}], got {newton_steps!r}"
         )
     return newton_steps
 
@@ -237,7 +239,7 @@ def solve_log_range(
     ``log_offset`` raises the required signal (used for R at a detection probability).
     Returns ``(log_range, status)``; where status is NO_RETURN, log_range is -inf.
     """
-    check_newton_steps(newton_steps)
+    check_newton_steps(newton_steps, lo=0)
     safe, dead = _sanitise(scene)
     offset = jnp.asarray(log_offset, dtype=jnp.result_type(safe.params["tx_signal"], float))
     u = _solve_log_range(safe, offset, newton_steps, bracket)
