@@ -168,6 +168,7 @@ class Journey:
                     self.run(prev, capsys)
                 if self.done[prev][0] != 0:
                     pytest.fail(f"{self.id}: {prev} failed, so {stage} cannot run")
+            self.dir.mkdir(parents=True, exist_ok=True)  # a later stage may run first
             argv = getattr(self, f"{stage}_argv")()
             capsys.readouterr()
             try:
