@@ -401,6 +401,19 @@ def _reach_main_seconds() -> float:
     return time.perf_counter() - t
 
 
+def _signal_after(argv: list[str], signum: int, wait: float) -> tuple[int, str]:
+    """Start the real console script, send ``signum`` after ``wait`` seconds: its exit
+    status and standard error."""
+    p = _popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+    time.sleep(wait)
+    p.send_signal(signum)
+    try:
+        _, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    return p.returncode, err.decode()
+
+
 @pytest.mark.parametrize("delay", ["early", 3.0])
 def test_ctrl_c_during_start_up(tmp_path, delay):
     """SIGINT just after main() has started (JAX not loaded yet) or while JAX loads (3 s):
@@ -408,17 +421,10 @@ def test_ctrl_c_during_start_up(tmp_path, delay):
     out = tmp_path / "p.nc"
     argv = [_console_script(), *_calibrate_argv(out)]
     wait = _reach_main_seconds() + 0.1 if delay == "early" else delay
-    p = _popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
-    time.sleep(wait)
-    p.send_signal(signal.SIGINT)
-    try:
-        _, err = p.communicate(timeout=120)
-    finally:
-        p.kill()
-    err = err.decode()
-    if p.returncode == 0:
+    returncode, err = _signal_after(argv, signal.SIGINT, wait)
+    if returncode == 0:
         pytest.skip("the run finished before the signal")
-    assert p.returncode == 130, err
+    assert returncode == 130, err
     assert [ln for ln in err.splitlines() if ln.strip()] == [
         f"error: lrfcal calibrate: interrupted (Ctrl-C); {out} left as before"
     ] or [ln for ln in err.splitlines() if ln.strip()] == ["error: lrfcal: interrupted (Ctrl-C)"]
@@ -426,16 +432,9 @@ def test_ctrl_c_during_start_up(tmp_path, delay):
 
 
 def test_sigterm_during_start_up(tmp_path):
-    wait = _reach_main_seconds() + 0.1
-    p = _popen([_console_script(), "range", str(SCENE)], stderr=subprocess.PIPE, env=_env())
-    time.sleep(wait)
-    p.send_signal(signal.SIGTERM)
-    try:
-        _, err = p.communicate(timeout=120)
-    finally:
-        p.kill()
-    err = err.decode()
-    assert p.returncode == 143, err
+    argv = [_console_script(), "range", str(SCENE)]
+    returncode, err = _signal_after(argv, signal.SIGTERM, _reach_main_seconds() + 0.1)
+    assert returncode == 143, err
     assert len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
     assert _one_error_line(err).endswith("terminated (SIGTERM)")
 
