@@ -12,9 +12,10 @@ PYTHON_BOOT := $(shell for p in python3.14 python3.13 python3.12 $$HOME/.pyenv/v
 
 # pytest-xdist: one worker per core, at most 4 (each worker imports JAX and fits its own
 # session fixtures); `make test PYTEST_WORKERS=0` runs in this process. --dist loadgroup:
-# tests/conftest.py keeps each module on one worker (its fixtures compile once).
+# tests/conftest.py keeps each module on one worker (its fixtures compile once) and, with
+# --no-loadscope-reorder, hands out the groups with the most recorded seconds first.
 PYTEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); echo $$(( n < 4 ? n : 4 )))
-XDIST := -n $(PYTEST_WORKERS) --dist loadgroup
+XDIST := -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 venv: $(STAMP)
 
@@ -75,4 +76,4 @@ notebooks: $(STAMP)
 	$(PY) -m lrfcal.report.notebooks --execute-all
 
 clean:
-	rm -rf $(VENV) bench-results docs/_build docs/_generated docs/tutorials/*.ipynb
+	rm -rf $(VENV) .pytest_cache bench-results docs/_build docs/_generated docs/tutorials/*.ipynb

@@ -27,6 +27,8 @@ ORDER = 70
 def _run_cli(ctx, args, cache: Path, out: Path) -> float:
     env = dict(os.environ, LRFCAL_COMPILE_CACHE=str(cache))
     env.pop("XLA_FLAGS", None)  # as a user's shell: the CLI sets its own host devices
+    for name in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"):
+        env.pop(name, None)  # a cache JAX was pointed at would win over the one measured
     cmd = [sys.executable, "-m", "lrfcal.cli", "calibrate", *args, "--out", str(out)]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, env=env, capture_output=True, cwd=ctx.file("."))

@@ -9,12 +9,18 @@ the output of a run already made. The table goes between the ``durations:start``
 ``durations:end`` markers, headed by the date, the core count, the load average before
 the run, the run's wall time and its closing summary line. ``make durations`` runs the
 first form on the fast suite.
+
+Every test run records each test's seconds in pytest's cache (tests/conftest.py). After
+a run (not with ``--from``), this also rewrites tests/durations.json from that cache:
+every test of 0.3 s or more, fast and slow, as last measured in this tree. A fresh clone
+orders the xdist groups costliest first from it.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import re
 import subprocess
@@ -26,6 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "contributing.md"
 START, END = "<!-- durations:start -->", "<!-- durations:end -->"
 N = 15
+CACHED = REPO / ".pytest_cache" / "v" / "lrfcal" / "durations"
+SAVED = REPO / "tests" / "durations.json"
+KEEP_SECONDS = 0.3
 
 _ROW = re.compile(r"^\s*(\d+(?:\.\d+)?)s\s+(setup|call|teardown)\s+(\S.*?)\s*$")
 _SUMMARY = re.compile(r"^=+ (.*\b(?:passed|failed|error|errors)\b.*) =+$")
@@ -80,6 +89,19 @@ def rewrite(page: Path, body: str) -> None:
     os.replace(tmp, page)
 
 
+def save_durations(cached: Path = CACHED, saved: Path = SAVED) -> int:
+    """tests/durations.json from the durations pytest's cache holds (over the saved ones):
+    the tests of ``KEEP_SECONDS`` or more, sorted by id. The number of tests written."""
+    known = json.loads(saved.read_text()) if saved.exists() else {}
+    if cached.exists():
+        known.update(json.loads(cached.read_text()))
+    keep = {k: round(v, 1) for k, v in sorted(known.items()) if v >= KEEP_SECONDS}
+    tmp = saved.with_name(f".{saved.name}.tmp")
+    tmp.write_text(json.dumps(keep, indent=0) + "\n")
+    os.replace(tmp, saved)
+    return len(keep)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     pytest_args = argv[argv.index("--") + 1 :] if "--" in argv else []
@@ -110,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     rows, summary = parse(text)
     rewrite(Path(args.page), table(rows, summary, wall, load))
     print(f"wrote the {len(rows)} slowest tests to {args.page}")
+    if not args.source:
+        print(f"wrote {save_durations()} test times to {SAVED.relative_to(REPO)}")
     return 0
 
 

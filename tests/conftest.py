@@ -8,14 +8,22 @@ os.environ["XLA_FLAGS"] = (
 ).strip()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
-# The CLI keeps compiled programs in ~/.cache/lrfcal/xla; the tests use their own
-# per-session cache instead (the ``shared_compile_cache`` fixture).
-os.environ.setdefault("LRFCAL_COMPILE_CACHE", "0")
+# One persistent XLA compilation cache for the whole test run, shared by the pytest-xdist
+# workers and by every child process they start (CLI commands, notebook kernels, the
+# benchmark harness, the fresh-venv package test): JAX reads JAX_COMPILATION_CACHE_DIR at
+# start-up, and a program one process compiled is read back by the others. It lives in
+# .pytest_cache/xla, so `make test-slow` after `make test` (CI), or the next run, reuses
+# what the first compiled; `make clean` or `pytest --cache-clear` empties it. A folder the
+# user set is kept. The CLI then leaves its own ~/.cache/lrfcal/xla alone.
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_ROOT, ".pytest_cache", "xla"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+import json  # noqa: E402
 import pathlib  # noqa: E402
 
 import pytest  # noqa: E402
@@ -101,8 +109,12 @@ def _test_dtype_promotion(request):
 
 
 # ------------------------------------------------------------ parallel runs (xdist)
-#: Session fixtures worth computing once per run: the modules using one share a worker.
-SHARED_SESSION_FIXTURES = ("ref_posterior", "ref_posterior_path")
+#: Session fixtures worth computing once per run, by xdist group: the modules using one
+#: share a worker (the shared posterior of reference problem (a); the whole benchmark run).
+SHARED_SESSION_FIXTURES = {
+    "ref_a": ("ref_posterior", "ref_posterior_path"),
+    "bench_tiny": ("bench_tiny",),
+}
 
 
 #: Tests marked slow by their id (parametrized cases included): tests/slow_tests.txt.
@@ -125,12 +137,75 @@ def _mark_listed_slow(config, items):
             item.add_marker(pytest.mark.slow)
 
 
+#: Seconds per test id (setup + call + teardown) of earlier runs: every run records its
+#: own in pytest's cache (key ``lrfcal/durations``, over those of earlier runs), on top of
+#: the checked-in tests/durations.json, which `make durations` rewrites from that cache.
+DURATIONS = ROOT / "tests" / "durations.json"
+DURATIONS_KEY = "lrfcal/durations"
+#: A test with no recorded time counts as this many seconds.
+UNKNOWN_SECONDS = 0.2
+
+
+def known_durations(config) -> dict[str, float]:
+    known = json.loads(DURATIONS.read_text()) if DURATIONS.exists() else {}
+    if getattr(config, "cache", None) is not None:
+        known.update(config.cache.get(DURATIONS_KEY, {}))
+    return known
+
+
+class CostOrder:
+    """Under ``--dist loadgroup --no-loadscope-reorder`` (``make test``, ``make
+    test-slow``), pytest-xdist hands out the groups in collection order: this puts the
+    groups with the most recorded seconds first, so that no long group starts last while
+    the other worker idles (longest-processing-time-first). It also records each test's
+    time for the next run."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @pytest.hookimpl(trylast=True)  # after -m and -k deselected, after the group marks
+    def pytest_collection_modifyitems(self, config, items):
+        if not os.environ.get("PYTEST_XDIST_WORKER"):
+            return  # one process: the order of the files
+        known = known_durations(config)
+
+        def group(item):
+            mark = item.get_closest_marker("xdist_group")
+            return mark.args[0] if mark and mark.args else item.nodeid.split("::", 1)[0]
+
+        cost: dict[str, float] = {}
+        for item in items:
+            g = group(item)
+            cost[g] = cost.get(g, 0.0) + known.get(item.nodeid, UNKNOWN_SECONDS)
+        first = {}
+        for i, item in enumerate(items):
+            first.setdefault(group(item), i)
+        items.sort(key=lambda item: (-cost[group(item)], first[group(item)]))
+
+    def pytest_runtest_logreport(self, report):
+        nodeid = report.nodeid.split("@", 1)[0]
+        self.seconds[nodeid] = self.seconds.get(nodeid, 0.0) + report.duration
+
+    def pytest_sessionfinish(self, session):
+        config = session.config
+        if hasattr(config, "workerinput") or getattr(config, "cache", None) is None:
+            return  # an xdist worker: the controller records the reports it receives
+        if self.seconds:
+            known = config.cache.get(DURATIONS_KEY, {})
+            known.update({k: round(v, 2) for k, v in self.seconds.items()})
+            config.cache.set(DURATIONS_KEY, known)
+
+
+def pytest_configure(config):
+    config.pluginmanager.register(CostOrder(), "lrfcal-cost-order")
+
+
 @pytest.hookimpl(tryfirst=True)  # before -m deselects and xdist reads the group marks
 def pytest_collection_modifyitems(config, items):
     """The tests listed in tests/slow_tests.txt get the slow mark. Under pytest-xdist with
     ``--dist loadgroup`` (``make test``): each test module runs whole on one worker, so
-    its module fixtures and module-level jits compile once, and all modules that use the
-    shared posterior go to one worker, so it is fitted once."""
+    its module fixtures and module-level jits compile once, and all modules that use one
+    of SHARED_SESSION_FIXTURES go to one worker, so it is computed once."""
     _mark_listed_slow(config, items)
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
@@ -138,14 +213,15 @@ def pytest_collection_modifyitems(config, items):
     def module(item):
         return item.nodeid.split("::", 1)[0]
 
-    shared = {
-        module(item)
-        for item in items
-        if set(SHARED_SESSION_FIXTURES) & set(getattr(item, "fixturenames", ()))
-    }
+    group = {}
+    for item in items:
+        used = set(getattr(item, "fixturenames", ()))
+        for name, fixtures in SHARED_SESSION_FIXTURES.items():
+            if used & set(fixtures):
+                group.setdefault(module(item), name)
     for item in items:
         name = module(item)
-        item.add_marker(pytest.mark.xdist_group("ref_a" if name in shared else name))
+        item.add_marker(pytest.mark.xdist_group(group.get(name, name)))
 
 
 @pytest.fixture(scope="session")
@@ -156,19 +232,6 @@ def models_dir():
 @pytest.fixture(scope="session")
 def data_dir():
     return DATA
-
-
-@pytest.fixture(scope="session")
-def shared_compile_cache(tmp_path_factory):
-    """Identical programs (same model, data and sizes) compile once per session: JAX's
-    persistent compilation cache in a per-session folder (unless the user set one)."""
-    if jax.config.jax_compilation_cache_dir:
-        return
-    from jax.experimental.compilation_cache import compilation_cache
-
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    compilation_cache.reset_cache()
 
 
 @pytest.fixture(scope="session")

@@ -31,9 +31,6 @@ SIZES = {
 }
 
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
-
-
 def _user_error(capsys, argv, *names) -> str:
     """Run argv, expect exit 2 and one 'error:' line naming each of names."""
     rc = main([str(a) for a in argv])

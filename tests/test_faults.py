@@ -36,8 +36,6 @@ REF_A = DATA / "ref_a_kruapech_visibility.csv"
 #: numpyro samples in this module (a MAP calibration): standard promotion (conftest.py)
 DTYPE_PROMOTION = "standard"
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
-
 
 def _one_error_line(err: str) -> str:
     assert "Traceback" not in err, err
@@ -62,7 +60,12 @@ def _usage_error(capsys, argv, *names) -> str:
 
 
 def _env(**extra) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    """The test run's environment without its XLA flags; a child given its own
+    LRFCAL_COMPILE_CACHE also leaves the run-wide JAX cache (tests/conftest.py)."""
+    drop = {"XLA_FLAGS"}
+    if "LRFCAL_COMPILE_CACHE" in extra:
+        drop |= {"JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"}
+    env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(extra)
     return env
 

@@ -35,7 +35,6 @@ from lrfcal.scene.provenance import scene_sha256
 #: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
 DTYPE_PROMOTION = "standard"
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
 
 SIZES = {
     "nuts": ["--chains", "1", "--draws", "50", "--warmup", "50"],

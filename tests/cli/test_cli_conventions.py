@@ -254,7 +254,6 @@ def test_simulate_out_dash_is_the_file_on_stdout(capsys, tmp_path):
     )
 
 
-@pytest.mark.usefixtures("shared_compile_cache")
 def test_forecast_out_dash_is_the_csv_file_on_stdout(capsys, tmp_path, ref_posterior_path):
     argv = ["forecast", str(ref_posterior_path), "--group", "condition=haze"]
     argv += ["--max-draws", "100", "--ranges-km", "1:5:2"]
@@ -322,7 +321,6 @@ def test_activity_line_is_drawn_on_a_terminal_and_erased(monkeypatch):
 
 
 @pytest.mark.standard_promotion
-@pytest.mark.usefixtures("shared_compile_cache")
 def test_calibrate_into_a_log_has_no_carriage_returns(capfd, tmp_path):
     """stdout and stderr captured at the file descriptors (not terminals): no bar."""
     argv = ["calibrate", str(SCENE), str(DATA / "ref_a_kruapech_visibility.csv")]

@@ -61,9 +61,6 @@ NUTS_SETTINGS = {"chains": 2, "warmup": 200, "draws": 200, "progress": False}
 SMALL = {"chains": 2, "warmup": 100, "draws": 100, "progress": False, "init_at_map": False}
 
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
-
-
 # ------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="module")
 def ref():

@@ -33,8 +33,6 @@ PRIORS = MODELS / "kruapech2010_priors.toml"
 REF_A = DATA / "ref_a_kruapech_visibility.csv"
 TINY = {"chains": 2, "warmup": 60, "draws": 60, "progress": False}
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
-
 
 class CompileCounter:
     """Counts XLA backend compilations while active."""
