@@ -61,7 +61,7 @@ FOLDERS = ("models", "data", "notebooks")
 #: of ``lrfcal._bundled.<folder>`` in ``pyproject.toml``; a test keeps the two equal)
 SHIPPED: dict[str, tuple[str, ...]] = {
     "models": ("*.toml",),
-    "data": ("*.csv", "*.json", "README.md"),
+    "data": ("*.csv", "*.json", "*.nc", "README.md"),
     "notebooks": ("*.ipynb", "README.md"),
 }
 

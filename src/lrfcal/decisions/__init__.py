@@ -4,6 +4,8 @@
   the requirement syntax in :mod:`~lrfcal.decisions.requirement`);
 * :mod:`~lrfcal.decisions.availability`: site availability over a weather climatology
   (``lrfcal forecast --climatology``; readers in :mod:`~lrfcal.decisions.climatology`);
+* :mod:`~lrfcal.decisions.sitemap`: that availability at many sites (``lrfcal map``;
+  in-process, or on dask.distributed workers with the ``lrfcal[distributed]`` extra);
 * :mod:`~lrfcal.decisions.plan`: the next trial to run (``lrfcal plan``; targets and
   candidate files in :mod:`~lrfcal.decisions.target`);
 * :mod:`~lrfcal.decisions.compare`: PSIS-LOO model comparison (``lrfcal compare``).
@@ -27,6 +29,7 @@ from lrfcal.decisions.compare import compare, plot_compare
 from lrfcal.decisions.design import design, plot_design
 from lrfcal.decisions.plan import format_plan, plan, plan_table, plot_plan, write_plan
 from lrfcal.decisions.requirement import Requirement, parse_requirement
+from lrfcal.decisions.sitemap import availability_map, read_sites, synthetic_sites
 from lrfcal.decisions.target import Target, load_candidates, parse_target
 from lrfcal.errors import (
     ClimatologyError,
@@ -50,6 +53,7 @@ __all__ = [
     "RequirementError",
     "Target",
     "availability",
+    "availability_map",
     "availability_table",
     "compare",
     "design",
@@ -66,6 +70,8 @@ __all__ = [
     "plot_design",
     "plot_plan",
     "read_climatology",
+    "read_sites",
+    "synthetic_sites",
     "write_availability",
     "write_plan",
 ]

@@ -151,23 +151,29 @@ def exact_path(clim: Climatology, scene: Scene, p: float | None) -> tuple[bool, 
 
 
 def extinction_cdf(clim: Climatology, scene: Scene, dtype):
-    """(sorted σ_t [m^-1], cumulative weights, condition index of each) over the
-    positive-weight conditions; σ from the scene's own atmosphere model."""
-    keep = np.flatnonzero(clim.weights > 0)
-    vals = {k: jnp.asarray(np.asarray(v, float)[keep], dtype) for k, v in clim.fields.items()}
+    """(sorted σ_t [m^-1], cumulative weights, condition index of each) over every
+    condition; σ from the scene's own atmosphere model.
+
+    Zero-weight conditions stay in: they add exact zeros to the cumulative weights, so
+    W(x) is bit for bit that of the positive-weight conditions alone, and every
+    climatology of T conditions gives arrays of one shape (one compiled program for
+    all the sites of :func:`lrfcal.decisions.sitemap.availability_map`)."""
+    vals = {k: jnp.asarray(np.asarray(v, float), dtype) for k, v in clim.fields.items()}
     sig = np.broadcast_to(
-        np.asarray(extinction_per_m(with_params(scene, **vals)), float), keep.shape
+        np.asarray(extinction_per_m(with_params(scene, **vals)), float), clim.weights.shape
     )
     order = np.argsort(sig, kind="stable")
-    return sig[order], np.cumsum(clim.weights[keep][order]), keep[order]
+    return sig[order], np.cumsum(clim.weights[order]), order
 
 
 def _level_conditions(clim: Climatology, cw, idx, levels):
-    """The condition of σ_(a) per level a (smallest σ_t with W(σ_t) ≥ a), then those of
-    the largest and the smallest σ (the bounds of the default grid): {field: (L+2, 1)}."""
+    """The condition of σ_(a) per level a (smallest σ_t with W(σ_t) ≥ a: a condition of
+    positive weight, where W steps up), then those of the largest and the smallest σ of
+    positive weight (the bounds of the default grid): {field: (L+2, 1)}."""
     a = cw / cw[-1]
     pick = [int(np.argmax(a >= lv)) for lv in levels]  # a[-1] = 1 > lv: always found
-    rows = idx[[*pick, -1, 0]]
+    pos = np.flatnonzero(clim.weights[idx] > 0)
+    rows = idx[[*pick, pos[-1], pos[0]]]
     return {k: np.asarray(v, float)[rows][:, None] for k, v in clim.fields.items()}
 
 
