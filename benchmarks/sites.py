@@ -99,15 +99,24 @@ def _cluster_rows(ctx, path, sites, draws, base, t_in, n_sites) -> list[Row]:
 
 
 def run(ctx) -> list[Row]:
+    import tempfile
+    from pathlib import Path
+
     import lrfcal
+
+    sizes = ctx.pick((12, 40, 20, 2), (1000, 200, 200, 16), (1000, 200, 1000, 64))
+    with tempfile.TemporaryDirectory(prefix="lrfcal-sites-") as folder:
+        path = Path(folder) / "posterior.nc"
+        lrfcal.write_posterior(ctx.posterior(), path)  # the workers read the file
+        return measure(ctx, path, *sizes, clusters=ctx.size != "tiny")
+
+
+def measure(ctx, path, n_sites: int, n_t: int, draws: int, n_year: int, clusters: bool):
+    """The rows: ``n_sites`` × ``n_t`` readings, ``draws`` posterior draws (the
+    posterior file ``path``), ``n_year`` sites of 8760 readings; the cluster rows if
+    ``clusters``."""
     from lrfcal.decisions.sitemap import availability_map, synthetic_sites
 
-    path = ctx.out / "sites_posterior.nc"
-    ctx.out.mkdir(parents=True, exist_ok=True)
-    lrfcal.write_posterior(ctx.posterior(), path)  # workers read the file
-    n_sites = ctx.pick(12, 1000, 1000)
-    n_t = ctx.pick(40, 200, 200)
-    draws = ctx.pick(20, 200, 1000)
     sites = synthetic_sites(n_sites, n_t)
     availability_map(path, sites.isel(site=slice(0, 2)), max_draws=draws, chunk=CHUNK)  # compile
     t_in, base = _timed(lambda: availability_map(path, sites, max_draws=draws, chunk=CHUNK))
@@ -132,7 +141,7 @@ def run(ctx) -> list[Row]:
             item="site",
         )
     ]
-    year = synthetic_sites(ctx.pick(2, 16, 64), 8760, seed=2)
+    year = synthetic_sites(n_year, 8760, seed=2)
     availability_map(path, year.isel(site=[0]), max_draws=draws)  # compile T = 8760
     t_y, _ = _timed(lambda: availability_map(path, year, max_draws=draws, chunk=CHUNK))
     n_y = year.sizes["site"]
@@ -150,6 +159,6 @@ def run(ctx) -> list[Row]:
             item="site",
         )
     )
-    if ctx.size != "tiny":
+    if clusters:
         rows += _cluster_rows(ctx, path, sites, draws, base, t_in, n_sites)
     return rows

@@ -585,6 +585,7 @@ _REACHES_JAX = {
     "design": ["{t}/p.nc", "--require", "R_max>=3km", "--vary", "receiver.efficiency=0.1:0.9"],
     "plan": ["{t}/p.nc", "--candidates", str(DATA / "plan_candidates_example.csv")],
     "schema": [],
+    "map": ["{t}/p.nc", "--sites", "{t}/p.nc", "--out", "{t}/m.zarr"],
 }
 
 

@@ -287,7 +287,7 @@ def test_progress_only_on_a_terminal(monkeypatch):
 
 def test_every_long_command_has_no_progress():
     subs = _subparsers()
-    for cmd in ("calibrate", "forecast", "report", "sbc", "demo", "plan", "design"):
+    for cmd in ("calibrate", "forecast", "report", "sbc", "demo", "plan", "design", "map"):
         assert "--no-progress" in subs[cmd]._option_string_actions, cmd
 
 

@@ -359,6 +359,17 @@ def _compile_cache() -> tuple | None:
     return (folder, jax.config.jax_persistent_cache_min_compile_time_secs) if folder else None
 
 
+class _Closing:
+    """Close a client, then its cluster."""
+
+    def __init__(self, client, cluster) -> None:
+        self.client, self.cluster = client, cluster
+
+    def close(self) -> None:
+        self.client.close()
+        self.cluster.close()
+
+
 def _distributed():
     """The ``distributed`` module, or MissingExtraError naming ``lrfcal[distributed]``."""
     try:
@@ -370,20 +381,23 @@ def _distributed():
 
 
 def _client_or_none(client, workers: int | None):
-    """(client, a cluster to close or None); a LocalCluster of ``workers`` processes."""
+    """(client, what to close at the end or None); ``workers``: a new LocalCluster of
+    that many processes."""
     if client is None and workers is None:
         return None, None
     distributed = _distributed()
     if client is not None:
-        if isinstance(client, str):
-            return distributed.Client(client), None
+        if isinstance(client, str):  # an address: our own client, closed at the end
+            c = distributed.Client(client)
+            return c, c
         return client, None
     if not (isinstance(workers, int) and workers >= 1):
         raise ForecastError(f"workers: expected an integer >= 1, got {workers!r}")
     cluster = distributed.LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0"
     )
-    return distributed.Client(cluster), cluster
+    c = distributed.Client(cluster)
+    return c, _Closing(c, cluster)
 
 
 def availability_map(
@@ -512,7 +526,6 @@ def availability_map(
     finally:
         bar.close()
         if cluster is not None:
-            client.close()
             cluster.close()
     if store is not None:
         return store.finish()
