@@ -54,6 +54,7 @@ def test_a_worker_killed_mid_run_still_gives_every_site(
         write(self, i, ds)
         if not killed:  # one chunk in, the others queued or running: one worker dies
             victim = sorted(client.scheduler_info()["workers"])[0]
+
             async def die():  # a coroutine: client.run without waiting for the answer
                 os._exit(1)
 

@@ -420,3 +420,30 @@ def stamp_provenance(ds, posterior, scene, args) -> None:
     diagnostics gate (a warning line, or a UserError under ``--strict``)."""
     ds.attrs.update(forecast_provenance(posterior, scene, args.posterior))
     ds.attrs.update(check_gate(posterior, args.posterior, strict=args.strict))
+
+
+def ranges_km(text: str):
+    """``--ranges-km A:B:STEP`` as ranges [m] (at most 10000); UserError names the flag."""
+    import numpy as np
+
+    from lrfcal.scene.fields import RANGE_UNITS
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise UserError(f"--ranges-km: expected A:B:STEP in km, got {text!r}")
+    try:
+        a, b, step = (float(x) for x in parts)
+    except ValueError:
+        raise UserError(f"--ranges-km: not a number in {text!r} (want A:B:STEP in km)") from None
+    if not all(math.isfinite(x) for x in (a, b, step)):
+        raise UserError(f"--ranges-km: must be finite, got {text!r}")
+    if not a > 0:
+        raise UserError(f"--ranges-km: start must be positive, got {parts[0]}")
+    if not a < b:
+        raise UserError(f"--ranges-km: start {parts[0]} must be below end {parts[1]}")
+    if not step > 0:
+        raise UserError(f"--ranges-km: step must be positive, got {parts[2]}")
+    n = int(math.floor((b - a) / step + 1e-9)) + 1  # rounding tolerance, not a unit factor
+    if n > 10000:
+        raise UserError(f"--ranges-km: {n} ranges is too many (at most 10000); use a larger step")
+    return (a + step * np.arange(n)) * RANGE_UNITS["km"]

@@ -15,6 +15,7 @@ from lrfcal.cli.common import (
     load_posterior_and_scene,
     parse_groups,
     progress_on,
+    ranges_km,
     setup_jax,
     stamp_provenance,
     summary_stream,
@@ -33,32 +34,6 @@ PATHS = (
     None,
     (),
 )
-
-
-def _ranges_km(text: str):
-    import numpy as np
-
-    from lrfcal.scene.fields import RANGE_UNITS
-
-    parts = text.split(":")
-    if len(parts) != 3:
-        raise UserError(f"--ranges-km: expected A:B:STEP in km, got {text!r}")
-    try:
-        a, b, step = (float(x) for x in parts)
-    except ValueError:
-        raise UserError(f"--ranges-km: not a number in {text!r} (want A:B:STEP in km)") from None
-    if not all(math.isfinite(x) for x in (a, b, step)):
-        raise UserError(f"--ranges-km: must be finite, got {text!r}")
-    if not a > 0:
-        raise UserError(f"--ranges-km: start must be positive, got {parts[0]}")
-    if not a < b:
-        raise UserError(f"--ranges-km: start {parts[0]} must be below end {parts[1]}")
-    if not step > 0:
-        raise UserError(f"--ranges-km: step must be positive, got {parts[2]}")
-    n = int(math.floor((b - a) / step + 1e-9)) + 1  # rounding tolerance, not a unit factor
-    if n > 10000:
-        raise UserError(f"--ranges-km: {n} ranges is too many (at most 10000); use a larger step")
-    return (a + step * np.arange(n)) * RANGE_UNITS["km"]
 
 
 def _forecast_knobs(args, posterior, scene) -> dict:
@@ -134,7 +109,7 @@ def run(args) -> int:
     out = _check_options(args)
     overrides = _overrides(args)
     group = parse_groups(args.group)
-    ranges = _ranges_km(args.ranges_km) if args.ranges_km is not None else None
+    ranges = ranges_km(args.ranges_km) if args.ranges_km is not None else None
     posterior, scene = load_posterior_and_scene(args, group)
     knobs = _forecast_knobs(args, posterior, scene)
     if args.climatology:

@@ -14,6 +14,7 @@ from lrfcal.cli.common import (
     forecast_provenance,
     load_posterior_and_scene,
     progress_on,
+    ranges_km,
     setup_jax,
 )
 from lrfcal.errors import UserError
@@ -63,10 +64,9 @@ def run(args) -> int:
             raise UserError(f"--availability: must be in (0, 1), got {a:g}")
     out = _check_out(args)
     setup_jax()
-    from lrfcal.cli.forecast import _ranges_km
     from lrfcal.decisions.sitemap import availability_map
 
-    ranges = _ranges_km(args.ranges_km) if args.ranges_km is not None else None
+    ranges = ranges_km(args.ranges_km) if args.ranges_km is not None else None
     posterior, scene = load_posterior_and_scene(args)
     attrs = {**forecast_provenance(posterior, scene, args.posterior)}
     attrs.update(check_gate(posterior, args.posterior, strict=args.strict))
