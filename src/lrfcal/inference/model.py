@@ -109,6 +109,8 @@ __all__ = [
     "BLOCKS",
     "LIKELIHOODS",
     "RIDGE_ORDER_DRAWS",
+    "NOISE_SCALE_OFF",
+    "noise_scaled",
     "model",
     "prior_model",
     "predict_rows",
@@ -170,7 +172,12 @@ def _log_bound(x: float) -> float:
     return math.log(x) if x > 0 else -math.inf
 
 
-def sample_ridge(spec: Spec) -> dict:
+#: The identity noise scaling of the product coordinate, ``(centre, power, log σ_ref)``
+#: (see :func:`sample_ridge`): the product's coordinate is sampled as is.
+NOISE_SCALE_OFF = (0.0, 0.0, 0.0)
+
+
+def sample_ridge(spec: Spec, noise=None, sigma=None) -> dict:
     """C·ρ·cos φ ridge coordinates (the default for NUTS, emcee and MAP).
 
     Sample t0 -> κ = log(Π x_i) within its feasible interval, then each component but the
@@ -181,6 +188,14 @@ def sample_ridge(spec: Spec) -> dict:
     interval maps handle: no draw is ever exactly 0. κ is what the data pin down, the t_j
     move along the ridge where only the priors speak: the geometry is close to a
     product, and NUTS sees no curved ridge.
+
+    Noise scaling: the data pin κ to a width proportional to sigma_obs (few rows leave
+    sigma_obs loose, from 0.02 to 0.4 on 4 rows), a funnel whose neck is narrower than
+    any one step size. With ``noise = (c, g, log σ_ref)`` and the draw's ``sigma``, the
+    sampled coordinate s gives t0 = c + s·(σ/σ_ref)^g, log-Jacobian g·(log σ - log σ_ref):
+    with c the MAP's t0, g = 1 and σ_ref the MAP's sigma_obs, s has the same width at
+    every σ. The map (s, σ) -> (t0, σ) is a bijection for any (c, g, σ_ref), so the
+    target is the same posterior; :data:`NOISE_SCALE_OFF` (the default) is t0 = s.
     """
     import numpyro.distributions.constraints as C
 
@@ -190,7 +205,13 @@ def sample_ridge(spec: Spec) -> dict:
     log_hi = [_log_bound(p.support[1]) for p in pri]
     flat = dist.ImproperUniform(C.real, (), ())
     t0 = numpyro.sample("ridge_t_log_product", flat)
+    log_scale = 0.0
+    if noise is not None and sigma is not None:
+        centre, power, log_ref = noise[0], noise[1], noise[2]
+        log_scale = power * (jnp.log(sigma) - log_ref)
+        t0 = centre + jnp.exp(log_scale) * t0
     kappa, logdet = _interval(sum(log_lo), sum(log_hi), t0)
+    logdet = logdet + log_scale
     rem = kappa
     logs = {}
     for j, name in enumerate(names[:-1]):
@@ -212,10 +233,22 @@ def sample_ridge(spec: Spec) -> dict:
     return out
 
 
-def sample_physical(spec: Spec, ridge: bool) -> dict:
+def noise_scaled(spec: Spec) -> bool:
+    """Whether the model takes a noise scaling of the product coordinate
+    (``data["ridge_noise"]``, :func:`sample_ridge`): a ridge, sigma_obs, and no other
+    free parameter (every free parameter but sigma_obs a ridge component). Then the rows
+    pin the product alone, to a width proportional to sigma_obs. With another free
+    parameter (α), the rows pin combinations of the product and it: scaling the product
+    alone would bend the other directions (measured: on reference problem (a), α per
+    condition, 96 divergences in 4000 draws at one of 10 seeds, none unscaled)."""
+    return bool(spec.ridge) and spec.needs_sigma and set(spec.free) == set(spec.ridge)
+
+
+def sample_physical(spec: Spec, ridge: bool, noise=None, sigma=None) -> dict:
     """Sample every free parameter: the ridge components through :func:`sample_ridge`
-    when ``ridge`` (and the spec has a ridge), the others from their priors."""
-    draws = sample_ridge(spec) if ridge and spec.ridge else {}
+    when ``ridge`` (and the spec has a ridge; ``noise``, ``sigma``: its noise scaling),
+    the others from their priors."""
+    draws = sample_ridge(spec, noise, sigma) if ridge and spec.ridge else {}
     for name in spec.free:
         if name not in draws:
             draws[name] = sample_parameter(spec.prior[name], spec.labels(name))
@@ -501,6 +534,8 @@ def build_problem(
     for kind, block in enumerate(BLOCKS):
         if spec.counts[kind]:
             data[block] = _block_data(scene, obs, spec, kind, obs.rows(kind))
+    if noise_scaled(spec):
+        data["ridge_noise"] = jnp.asarray(NOISE_SCALE_OFF)
     if obs.groups:
         data["row_codes"] = {c: jnp.asarray(codes) for c, (codes, _l) in obs.groups.items()}
     ident = [f for f in spec.fields if f in IDENTIFYING_FIELDS]
@@ -669,12 +704,16 @@ def model(spec: Spec, data: dict, ridge: bool = True):
     """numpyro model. Sites: C, rho, alpha_per_km, cos_phi (those with priors),
     sigma_obs, log_identified, and one observed site per row kind (``point_obs``,
     ``censored_obs``, ``trial_obs``) in a plate named after the kind, one value per row
-    (:func:`row_distributions`). ``ridge=False`` samples the components from their
-    priors directly (prior draws)."""
-    draws = sample_physical(spec, ridge)
-    numpyro.deterministic("log_identified", log_identified(spec, data, draws))
+    (:func:`row_distributions`). ``data["ridge_noise"]`` (when the spec has a ridge and
+    sigma_obs) is the noise scaling of :func:`sample_ridge`. ``ridge=False`` samples the
+    components from their priors directly (prior draws)."""
+    sigma = None
     if spec.needs_sigma:
-        draws["sigma_obs"] = numpyro.sample("sigma_obs", spec.prior["sigma_obs"].distribution())
+        sigma = numpyro.sample("sigma_obs", spec.prior["sigma_obs"].distribution())
+    draws = sample_physical(spec, ridge, data.get("ridge_noise"), sigma)
+    numpyro.deterministic("log_identified", log_identified(spec, data, draws))
+    if sigma is not None:
+        draws["sigma_obs"] = sigma
     blocks = BLOCKS[1:] if spec.likelihood == "signal" else BLOCKS
     pred = predict_rows(spec, data, draws, blocks)
     for block, (d, value) in row_distributions(spec, data, draws, pred).items():

@@ -146,6 +146,9 @@ def run_nuts(
         map_info = find_map(spec, data)
         if map_info["converged"]:
             x_init = jnp.asarray(map_info["x_map"])
+            data, x_init = _noise_scaled(spec, d, data, x_init)
+            if "ridge_noise" in data:
+                map_info["noise_power"] = float(data["ridge_noise"][1])
     total = warmup + draws
     seg_len = -(-total // SEGMENTS)
     n_seg = -(-total // seg_len)
@@ -184,6 +187,62 @@ def run_nuts(
     }
     extra = {"map": map_info}
     return SamplerResult(samples, stats, settings, secs, extra)
+
+
+#: Step in log sigma_obs of the central difference that gives the noise-scaling power: a
+#: factor e each way, about the spread of sigma_obs that a few rows leave.
+NOISE_POWER_STEP = 1.0
+
+
+@functools.lru_cache(maxsize=16)
+def _product_curvature(spec: Spec):
+    """(xs, data, i) -> -d²log p/dx_i² at each row of ``xs``: the curvature of the log
+    density along flat coordinate ``i`` (compiled once per spec)."""
+    logp = compiled_density(spec).logp
+
+    def curvature(x, data, i):
+        def along(t):
+            return logp(x.at[i].set(t), data)
+
+        return -jax.grad(jax.grad(along))(x[i])
+
+    return jax.jit(jax.vmap(curvature, (0, None, None)))
+
+
+def _flat_index(d, x, site: str) -> int:
+    """The position of scalar site ``site`` in the flat unconstrained vector."""
+    z = jax.tree.map(jnp.zeros_like, d.unravel(x))
+    z[site] = jnp.ones_like(z[site])
+    return int(np.argmax(np.asarray(ravel_pytree(z)[0])))
+
+
+def _noise_scaled(spec: Spec, d, data: dict, x_map):
+    """The data with the ridge's noise scaling set at the MAP point ``x_map``, and
+    ``x_map`` in the scaled coordinates (its product coordinate 0): the same point and
+    the same posterior (:func:`lrfcal.inference.model.sample_ridge`).
+
+    Centre: the MAP's product coordinate t0; σ_ref: the MAP's sigma_obs; power g: how
+    the width of t0 at fixed other coordinates, curvature^(-1/2), scales with sigma_obs
+    at the MAP, g = -½ d log(curvature)/d log σ (a central difference of
+    :data:`NOISE_POWER_STEP`), clipped to [0, 1]. g = 1 where the rows alone set that
+    width (it is proportional to σ: the full non-centring), g = 0 where the prior does
+    (no scaling): the partially non-centred parameterisation of Papaspiliopoulos,
+    Roberts and Sköld (2007, Statistical Science 22(1), §3) for the funnel that few
+    rows leave between the product and sigma_obs. Unchanged without a ridge or
+    without sigma_obs."""
+    if "ridge_noise" not in data:
+        return data, x_map
+    i_t, i_s = _flat_index(d, x_map, "ridge_t_log_product"), _flat_index(d, x_map, "sigma_obs")
+    h = NOISE_POWER_STEP
+    xs = jnp.stack([x_map.at[i_s].add(-h), x_map.at[i_s].add(h)])
+    lo, hi = np.asarray(_product_curvature(spec)(xs, data, i_t))
+    power = -0.5 * (np.log(hi) - np.log(lo)) / (2 * h) if lo > 0 and hi > 0 else 0.0
+    power = float(np.clip(power, 0.0, 1.0)) if np.isfinite(power) else 0.0
+    centre, p0, log_ref = (float(v) for v in np.asarray(data["ridge_noise"]))
+    log_sigma = float(x_map[i_s])  # the unconstrained sigma_obs is its log
+    t0 = centre + np.exp(p0 * (log_sigma - log_ref)) * float(x_map[i_t])
+    data = dict(data, ridge_noise=jnp.asarray([t0, power, log_sigma]))
+    return data, x_map.at[i_t].set(0.0)
 
 
 def _run_segments(segment, states, data, n_seg, chains, seg_len, progress, total) -> list:
