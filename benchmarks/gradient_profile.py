@@ -9,8 +9,9 @@ Rows: ``simulate(kruapech2010, n/3 per condition, seed=1)`` with problem (a)'s t
 and conditions, written as CSV (the peer reads the file; lrfcal reads the same file).
 
 Stages (each a jitted program, timed by :func:`benchmarks.timing.median_time` at one
-fixed point, the unconstrained start; every program is the previous one plus a stage,
-so a stage's time is a difference):
+fixed point, the unconstrained start, the least median over :data:`ROUNDS` rounds;
+every program is the previous one plus a stage, so a stage's time is a difference, and
+XLA fuses each program on its own: a difference within the noise can be negative):
 
 * ``ridge``: the unconstrained point -> the model's parameters (the ridge map, its
   Jacobian and the priors: the model's latent sites, the rows' sites left out by XLA);
@@ -27,6 +28,7 @@ so a stage's time is a difference):
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -36,6 +38,8 @@ SCENE = ROOT / "models/kruapech2010.toml"
 PRIORS = ROOT / "models/kruapech2010_priors.toml"
 CONDITIONS = [("clear", 0.05), ("haze", 0.25), ("mist", 0.8)]
 TRUTH = {"C": 0.3, "rho": 0.21, "cos_phi": 0.5}
+#: Rounds over all the programs; each program's time is its least median over them.
+ROUNDS = 3
 
 
 def _rows_csv(n: int, folder: Path) -> Path:
@@ -104,11 +108,18 @@ def profile(n: int, folder: Path) -> dict:
         "likelihood": lambda xx: d.logp(xx, data),
         "gradient": jax.grad(lambda xx: d.logp(xx, data)),
     }
-    jitted = {k: jax.jit(f) for k, f in programs.items()}
-    t = {k: median_time(lambda f=f: f(x)) for k, f in jitted.items()}
+    compiled = {k: jax.jit(f) for k, f in programs.items()}
+    jitted = {k: (lambda f=f: f(x)) for k, f in compiled.items()}
     peer = NumpyroPeer(SCENE, path, PRIORS, newton_steps=steps)
     peer_grad = jax.jit(jax.grad(peer._log_density))
-    t["peer_gradient"] = median_time(lambda: peer_grad(jnp.zeros(peer.ndim)))
+    x_peer = jnp.zeros(peer.ndim)
+    jitted["peer_gradient"] = lambda: peer_grad(x_peer)
+    # rounds over all programs, the least median of each: on a shared machine a burst of
+    # load hits one round of one program, not all rounds
+    t = {k: math.inf for k in jitted}
+    for _ in range(ROUNDS):
+        for k, f in jitted.items():
+            t[k] = min(t[k], median_time(f, budget_s=1.0))
     stages = {
         "ridge": t["ridge"],
         "scene": t["scene"] - t["ridge"],

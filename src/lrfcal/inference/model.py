@@ -707,12 +707,14 @@ def model(spec: Spec, data: dict, ridge: bool = True):
     (:func:`row_distributions`). ``data["ridge_noise"]`` (when the spec has a ridge and
     sigma_obs) is the noise scaling of :func:`sample_ridge`. ``ridge=False`` samples the
     components from their priors directly (prior draws)."""
-    sigma = None
-    if spec.needs_sigma:
+    noise, sigma = data.get("ridge_noise"), None
+    if spec.needs_sigma and noise is not None:  # the noise scaling needs sigma_obs first
         sigma = numpyro.sample("sigma_obs", spec.prior["sigma_obs"].distribution())
-    draws = sample_physical(spec, ridge, data.get("ridge_noise"), sigma)
+    draws = sample_physical(spec, ridge, noise, sigma)
     numpyro.deterministic("log_identified", log_identified(spec, data, draws))
-    if sigma is not None:
+    if spec.needs_sigma:
+        if sigma is None:
+            sigma = numpyro.sample("sigma_obs", spec.prior["sigma_obs"].distribution())
         draws["sigma_obs"] = sigma
     blocks = BLOCKS[1:] if spec.likelihood == "signal" else BLOCKS
     pred = predict_rows(spec, data, draws, blocks)
