@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from lrfcal.errors import LrfcalError, LrfcalWarning
     from lrfcal.forecasting.core import forecast
     from lrfcal.inference.calibrate import calibrate
+    from lrfcal.inference.fleet import calibrate_many
     from lrfcal.inference.observations import Observations, load_observations
     from lrfcal.inference.posterior import read_posterior, write_posterior
     from lrfcal.inference.priors import load_priors
@@ -49,6 +50,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "lrfcal.errors": ("LrfcalError", "LrfcalWarning"),
     "lrfcal.forecasting.core": ("forecast",),
     "lrfcal.inference.calibrate": ("calibrate",),
+    "lrfcal.inference.fleet": ("calibrate_many",),
     "lrfcal.inference.observations": ("Observations", "load_observations"),
     "lrfcal.inference.posterior": ("read_posterior", "write_posterior"),
     "lrfcal.inference.priors": ("load_priors",),
@@ -106,6 +108,7 @@ __all__ = [
     "Observations",
     "Scene",
     "calibrate",
+    "calibrate_many",
     "check_posterior_scene",
     "crossover_range",
     "detection_probability",

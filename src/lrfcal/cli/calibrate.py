@@ -11,7 +11,15 @@ from lrfcal.errors import UserError
 #: NUTS chains without --chains: host devices to start (lrfcal.calibrate runs as many)
 DEFAULT_CHAINS = 4
 
-PATHS = (("scene", "data", "priors"), (("out", (".nc",)),), None, ())
+#: the summary table ``calibrate --by`` writes beside the units' posterior files
+FLEET_SUMMARY = "fleet_summary.csv"
+
+
+def PATHS(args) -> tuple:  # noqa: N802 - the command modules' PATHS (cli/paths.py)
+    """One posterior file; with ``--by``, a folder of them and the fleet summary."""
+    if getattr(args, "by", None):
+        return (("scene", "data", "priors"), (), "out", (FLEET_SUMMARY,))
+    return (("scene", "data", "priors"), (("out", (".nc",)),), None, ())
 
 
 def run(args) -> int:
@@ -24,7 +32,14 @@ def run(args) -> int:
 
     if chains is not None and chains > MAX_CHAINS:
         raise UserError(f"--chains: at most {MAX_CHAINS}, got {chains}")
+    if args.by is None and (args.workers is not None or args.scheduler is not None):
+        used = "--workers" if args.workers is not None else "--scheduler"
+        raise UserError(f"{used}: only with --by (a fleet of units)")
+    if args.workers is not None and args.scheduler is not None:
+        raise UserError("--workers and --scheduler: give one (a local cluster or a running one)")
     setup_jax(devices=(chains or DEFAULT_CHAINS) if args.sampler == "nuts" else 1)
+    if args.by is not None:
+        return run_fleet(args)
     import lrfcal
     from lrfcal.inference.calibrate import calibrate
     from lrfcal.inference.diagnostics import format_report
@@ -66,6 +81,94 @@ def run(args) -> int:
         print("error: diagnostics gate failed (--strict)", file=sys.stderr)
         return 1
     return 0
+
+
+def _sampler_options(args) -> dict:
+    kw = {"walkers": args.walkers} if args.sampler == "emcee" else {}
+    return dict(
+        sampler=args.sampler,
+        likelihood=args.likelihood,
+        robust=args.robust,
+        chains=args.chains,
+        draws=args.draws,
+        warmup=args.warmup,
+        seed=args.seed,
+        newton_steps=DEFAULT_NEWTON_STEPS if args.newton_steps is None else args.newton_steps,
+        pointwise_draws=args.pointwise_draws,
+        **kw,
+    )
+
+
+def _client(args, stack):
+    """A dask client for --scheduler or --workers (None: in this process)."""
+    if args.scheduler is None and args.workers is None:
+        return None
+    from lrfcal.inference.fleet import distributed
+
+    dd = distributed()
+    if args.scheduler is not None:
+        try:
+            return stack.enter_context(dd.Client(args.scheduler, timeout="30s"))
+        except (OSError, TimeoutError, ValueError) as e:
+            raise UserError(f"--scheduler {args.scheduler}: cannot connect ({e})") from None
+    cluster = stack.enter_context(
+        dd.LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
+    )
+    return stack.enter_context(dd.Client(cluster))
+
+
+def run_fleet(args) -> int:
+    """``calibrate --by COLUMN``: one posterior per unit in the --out folder, and the
+    fleet summary table; exit 1 when a unit did not calibrate (or, with --strict, failed
+    the gate)."""
+    import contextlib
+    from pathlib import Path
+
+    import lrfcal
+    from lrfcal.inference.fleet import calibrate_many, fleet_summary, write_fleet_summary
+    from lrfcal.inference.posterior import write_posterior
+    from lrfcal.inference.priors import load_priors, scene_priors
+
+    scene = lrfcal.load_scene(args.scene)
+    priors = load_priors(args.priors) if args.priors else scene_priors(scene)
+    out = Path(args.out)
+    with contextlib.ExitStack() as stack:
+        client = _client(args, stack)
+        where = "in this process" if client is None else f"on {client.scheduler.address}"
+        print(f"calibrating {scene.name} on {args.data} by {args.by} {where}", file=sys.stderr)
+        results = calibrate_many(
+            scene,
+            args.data,
+            priors,
+            client=client,
+            by=args.by,
+            batch_size=args.batch_size,
+            progress=progress_on(args),
+            **_sampler_options(args),
+        )
+    rows = fleet_summary(results)
+    for unit, res in results.items():
+        if not isinstance(res, Exception):
+            write_posterior(res, out / f"{safe_name(unit)}.nc")
+    write_fleet_summary(rows, out / FLEET_SUMMARY)
+    bad = [r for r in rows if r["error"]]
+    failed = [r for r in rows if r["gate"].startswith("failed")]
+    for r in bad:
+        print(f"error: unit {r['unit']}: {r['error']}", file=sys.stderr)
+    print(
+        f"{len(rows) - len(bad)} of {len(rows)} units calibrated ({len(failed)} failed the "
+        f"gate); wrote {out / FLEET_SUMMARY}"
+    )
+    return 1 if bad or (args.strict and failed) else 0
+
+
+def safe_name(unit: str) -> str:
+    """A unit label as a file name: letters, digits, ``-``, ``_`` and ``.`` kept, any
+    other character ``_`` (``line 3/a`` -> ``line_3_a``)."""
+    import re
+
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", unit)
+    return "_" + name if name.startswith(".") or not name else name
 
 
 def add_parser(sub) -> None:
@@ -117,5 +220,35 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--strict", action="store_true", help="non-zero exit if the gate fails")
     p.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
-    p.add_argument("--out", required=True, help="posterior .nc file (written atomically)")
+    p.add_argument(
+        "--by",
+        default=None,
+        metavar="COLUMN",
+        help="a fleet: calibrate each unit (the rows of one label of this group column, "
+        "e.g. unit) on its own; --out is then a folder of UNIT.nc files and "
+        f"{FLEET_SUMMARY}",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int_at_least(1),
+        default=8,
+        help="with --by: units run side by side in one compiled program",
+    )
+    p.add_argument(
+        "--workers",
+        type=int_at_least(1),
+        default=None,
+        help="with --by: start a dask LocalCluster of N workers (lrfcal[distributed])",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="with --by: run the batches on a running dask scheduler (tcp://host:8786)",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        help="posterior .nc file (written atomically); with --by, a folder",
+    )
     p.set_defaults(func=run)

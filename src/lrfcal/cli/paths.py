@@ -28,6 +28,13 @@ from lrfcal.errors import UserError
 PATH_RULES: dict[str, tuple] = {}
 
 
+def rules_for(args) -> tuple | None:
+    """The PATHS of ``args.cmd``: a command whose outputs depend on its options (calibrate
+    ``--by``: a folder) declares a function of the arguments."""
+    rules = PATH_RULES.get(args.cmd)
+    return rules(args) if callable(rules) else rules
+
+
 #: The suffixes of a file output that is a figure: any format matplotlib writes.
 FIGURE = "figure"
 
@@ -96,7 +103,7 @@ def simulate_truth(args) -> Path | None:
 def output_files(args) -> list[tuple[str, Path]]:
     """(flag, path) of every file the command will write (the simulate truth file too);
     standard output (``-``) is not a file."""
-    rules = PATH_RULES.get(args.cmd)
+    rules = rules_for(args)
     if rules is None:
         return []
     _inputs, files, folder, inside = rules
@@ -110,7 +117,7 @@ def output_files(args) -> list[tuple[str, Path]]:
 
 def check_paths(args) -> None:
     """Apply the output-path rules above; a breach is a UserError, before any work."""
-    rules = PATH_RULES.get(args.cmd)
+    rules = rules_for(args)
     if rules is None:
         return
     input_flags, files, folder, _inside = rules

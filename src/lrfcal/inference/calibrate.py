@@ -118,6 +118,7 @@ def calibrate(
     laplace_draws: int = 1000,
     newton_steps: int = DEFAULT_NEWTON_STEPS,
     pointwise_draws: int | None = None,
+    pad_rows: bool = True,
     **sampler_kw,
 ) -> xr.DataTree:
     """Infer C, ρ, α, cos φ (those with priors) and sigma_obs from observations.
@@ -141,6 +142,11 @@ def calibrate(
             forecast uses it unless told otherwise).
         pointwise_draws: draws per chain kept in the per-row groups (predictive, log
             likelihood); None keeps all while rows × draws ≤ :data:`POINTWISE_BUDGET`.
+        pad_rows: pad each row kind to a bucket size
+            (:func:`lrfcal.inference.model.bucket_size`: 27, 30 and 31 rows all run as
+            32) with a mask, so data sets of nearby row counts reuse one compiled
+            program; the posterior is the unpadded one (padded rows add exactly 0 to
+            the log density and are in no group of the tree). False: the exact shape.
         sampler_kw: NUTS: ``dense_mass``, ``target_accept``, ``max_tree_depth``,
             ``init_at_map``; emcee: ``walkers``.
 
@@ -164,6 +170,7 @@ def calibrate(
         likelihood=likelihood,
         robust=robust,
         newton_steps=newton_steps,
+        pad_rows=pad_rows,
     )
     res = _run_sampler(
         problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, sampler_kw

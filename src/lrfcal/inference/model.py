@@ -118,6 +118,9 @@ __all__ = [
     "SignalResidual",
     "PD_CLIP",
     "STUDENT_NU",
+    "BUCKET_MIN",
+    "bucket_size",
+    "PaddedRows",
 ]
 
 
@@ -297,6 +300,7 @@ class Spec:
     robust: bool = False
     newton_steps: int = DEFAULT_NEWTON_STEPS
     ridge: tuple[str, ...] = ()  # ridge components, narrowest prior first, pivot last
+    padded: bool = False  # counts are bucket sizes; each block's "mask" marks real rows
 
     @functools.cached_property
     def prior(self) -> dict[str, Prior]:
@@ -467,8 +471,14 @@ def build_problem(
     likelihood: str = "range",
     robust: bool = False,
     newton_steps: int = DEFAULT_NEWTON_STEPS,
+    pad_rows: bool = False,
 ) -> Problem:
-    """Resolve scene, observations and priors into a :class:`Problem` (validates)."""
+    """Resolve scene, observations and priors into a :class:`Problem` (validates).
+
+    ``pad_rows``: each row kind's rows are padded to :func:`bucket_size` (the spec's
+    ``counts`` are the bucket sizes), so data sets whose row counts share a bucket run
+    the same compiled programs; a padded row is a copy of the kind's first row with mask
+    0, and adds exactly 0 to the log density (:class:`PaddedRows`)."""
     if likelihood not in LIKELIHOODS:
         raise CalibrationError(f"likelihood must be 'range' or 'signal', got {likelihood!r}")
     try:
@@ -487,25 +497,30 @@ def build_problem(
                 pr.kw_for(obs.groups[pr.per][1])
             except ValueError as e:
                 raise PriorError(f"{obs.path}: column {pr.per!r}: {e}") from None
+    real = tuple(int(np.sum(obs.kind == k)) for k in (KIND_POINT, KIND_CENSORED, KIND_TRIAL))
     spec = Spec(
         priors=tuple(sorted(priors.items())),
         groups=tuple((c, tuple(labels)) for c, (_codes, labels) in obs.groups.items()),
-        counts=tuple(int(np.sum(obs.kind == k)) for k in (KIND_POINT, KIND_CENSORED, KIND_TRIAL)),
+        counts=tuple(bucket_size(n) for n in real) if pad_rows else real,
         fields=tuple(obs.overrides),
         likelihood=likelihood,
         robust=bool(robust),
         newton_steps=int(newton_steps),
         ridge=_ridge_order(priors),
+        padded=bool(pad_rows),
     )
     data: dict = {"scene": scene}
     for kind, block in enumerate(BLOCKS):
         if spec.counts[kind]:
-            data[block] = _block_data(scene, obs, spec, kind, obs.rows(kind))
+            idx = _padded_index(obs.rows(kind), spec.counts[kind])
+            data[block] = _block_data(scene, obs, spec, kind, idx)
+            if pad_rows:
+                data[block]["mask"] = jnp.arange(spec.counts[kind]) < real[kind]
+    every = _padded_index(np.arange(obs.n), sum(spec.counts))
     if obs.groups:
-        data["row_codes"] = {c: jnp.asarray(codes) for c, (codes, _l) in obs.groups.items()}
+        data["row_codes"] = {c: jnp.asarray(codes[every]) for c, (codes, _l) in obs.groups.items()}
     ident = [f for f in spec.fields if f in IDENTIFYING_FIELDS]
     if ident:
-        every = np.arange(obs.n)
         data["row_fields"] = {f: jnp.asarray(_fill_row_field(scene, obs, f, every)) for f in ident}
     # Fail now, with the column's name, if a per-row value does not fit the scene.
     for field in spec.fields:
@@ -514,6 +529,35 @@ def build_problem(
         except SceneError as e:
             raise CalibrationError(f"{obs.path}: column {obs_col(obs, field)!r}: {e}") from None
     return Problem(spec, data, scene, obs)
+
+
+#: The smallest bucket: data sets of 1 to 8 rows of a kind share one program.
+BUCKET_MIN = 8
+
+
+def bucket_size(n: int) -> int:
+    """The padded row count of ``n`` rows: 0 for 0, :data:`BUCKET_MIN` up to it, else the
+    smallest of 2^k and 1.5·2^k (12, 16, 24, 32, 48, 64, ...) at or above ``n``.
+
+    Two sizes per octave: a padded fit does at most 1.5 times the row work of the
+    unpadded one (n just above 2^k), and row counts up to 10^4 fall into 21 buckets,
+    so a fleet compiles a handful of programs whatever its row counts. Row counts that
+    cluster, as units off one test plan do (25 to 32 rows), share a bucket."""
+    n = int(n)
+    if n <= 0:
+        return 0
+    if n <= BUCKET_MIN:
+        return BUCKET_MIN
+    k = 1 << ((n - 1).bit_length() - 1)  # the largest power of two below n
+    return 3 * k // 2 if n <= 3 * k // 2 else 2 * k
+
+
+def _padded_index(idx: np.ndarray, size: int) -> np.ndarray:
+    """``idx`` followed by copies of its first entry up to ``size`` entries."""
+    idx = np.asarray(idx, int)
+    if size <= idx.size:
+        return idx
+    return np.concatenate([idx, np.full(size - idx.size, idx[0] if idx.size else 0)])
 
 
 def obs_col(obs: Observations, field: str) -> str:
@@ -659,6 +703,18 @@ def row_distributions(spec: Spec, data: dict, draws: dict, pred: dict | None = N
     return out
 
 
+class PaddedRows(dist.MaskedDistribution):
+    """The rows of one kind, padded to a bucket size (``build_problem(pad_rows=True)``):
+    a row whose mask is False adds exactly 0 to the log density. A padded row holds a
+    copy of a real row, so its log density, and its gradient, are finite wherever the
+    real row's are, and ``jnp.where`` passes them no NaN (numpyro's own mask replaces the
+    value by a point of the support instead, where the rows' functions need not be
+    finite)."""
+
+    def log_prob(self, value, intermediates=None):
+        return jnp.where(self._mask, self.base_dist.log_prob(value), 0.0)
+
+
 def row_log_likelihood(spec: Spec, data: dict, draws: dict, pred: dict | None = None) -> dict:
     """Per row kind, the log-likelihood of each row (the observed sites of the model and
     the ``log_likelihood`` group; ``pred`` from :func:`predict_rows` if at hand)."""
@@ -678,5 +734,7 @@ def model(spec: Spec, data: dict, ridge: bool = True):
     blocks = BLOCKS[1:] if spec.likelihood == "signal" else BLOCKS
     pred = predict_rows(spec, data, draws, blocks)
     for block, (d, value) in row_distributions(spec, data, draws, pred).items():
+        if spec.padded:
+            d = PaddedRows(d, data[block]["mask"])
         with numpyro.plate(block, spec.counts[BLOCKS.index(block)]):
             numpyro.sample(f"{block}_obs", d, obs=value)

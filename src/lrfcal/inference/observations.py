@@ -59,6 +59,7 @@ __all__ = [
     "GroupLabels",
     "load_observations",
     "KIND_NAMES",
+    "split_observations",
 ]
 
 
@@ -388,11 +389,16 @@ def load_observations(source: str | Path | pd.DataFrame | xr.Dataset) -> Observa
     """
     table = read_table(source, what="observation", error=ObservationError)
     hd = parse_header(table.header, table.header_where)
-    n = len(table.rows)
+    return _parse_rows(table, hd, table.rows)
+
+
+def _parse_rows(table, hd: Header, rows) -> Observations:
+    """The :class:`Observations` of ``rows`` (rows of ``table``, numbered as in it)."""
+    n = len(rows)
     out = {k: np.full(n, np.nan) for k in _ARRAYS}
     overrides = {f: np.full(n, np.nan) for f in hd.overrides.values()}
     kind = np.full(n, -1, np.int32)
-    for r, row in enumerate(table.rows):
+    for r, row in enumerate(rows):
         where, cell = table.where(row), row.cells
         k = _row_kind(hd, cell, out, r, where)
         _ROW_CHECKS[k](hd, cell, out, r, where)
@@ -404,9 +410,47 @@ def load_observations(source: str | Path | pd.DataFrame | xr.Dataset) -> Observa
     return Observations(
         kind=kind,
         **out,
-        groups=_group_labels(hd, list(table.rows)),
+        groups=_group_labels(hd, list(rows)),
         overrides=overrides,
         override_columns=dict(hd.overrides),
         path=table.source,
         sha256=table.sha256,
     )
+
+
+def split_observations(
+    source: str | Path | pd.DataFrame | xr.Dataset, by: str = "unit"
+) -> dict[str, Observations | ObservationError]:
+    """One table of several units' rows, split by the group column ``by``: label ->
+    that unit's :class:`Observations` (the column ``by`` dropped from its groups), or
+    the :class:`ObservationError` of its first bad row, so that one unit's bad data
+    leave the others alone. Rows keep their numbers in the whole table, so a message
+    names the row of the file. A table that cannot be read at all (its header, a row
+    with a missing cell, a row with no label) raises.
+
+    Raises:
+        ObservationError: ``by`` is no group column of the header, a row has an empty
+            ``by`` cell, or the table cannot be read (:func:`lrfcal._io.read_table`).
+    """
+    table = read_table(source, what="observation", error=ObservationError)
+    if by not in GROUP_COLUMNS:
+        raise ObservationError(
+            f"{table.header_where}: --by {by!r}: not a group column ({', '.join(GROUP_COLUMNS)})"
+        )
+    if by not in table.header:
+        raise ObservationError(f"{table.header_where}: no column {by!r} to split the rows by")
+    units: dict[str, list[TableRow]] = {}
+    for row in table.rows:
+        label = row.cells[by]
+        if label == "":
+            raise ObservationError(f"{table.where(row)}, column {by!r}: empty group label")
+        units.setdefault(label, []).append(row)
+    header = tuple(c for c in table.header if c != by)
+    hd = parse_header(header, table.header_where)
+    out: dict[str, Observations | ObservationError] = {}
+    for label, rows in units.items():
+        try:
+            out[label] = _parse_rows(table, hd, rows)
+        except ObservationError as e:
+            out[label] = e
+    return out

@@ -65,7 +65,8 @@ def _chunk_size(spec: Spec) -> int:
 
 def pointwise(problem: Problem, flat_draws: dict) -> tuple[dict, dict]:
     """Per-row predictions and log-likelihoods for draws {name: (S, ...)}, in chunks of a
-    fixed size (the last one padded), so any S runs the same compiled program."""
+    fixed size (the last one padded), so any S runs the same compiled program; the rows
+    of the observations only (a problem padded to bucket sizes drops its padded rows)."""
     spec, data = problem.spec, problem.data
     keep = [*spec.free, "sigma_obs"] if spec.needs_sigma else list(spec.free)
     draws = {k: np.asarray(flat_draws[k]) for k in keep}
@@ -80,7 +81,10 @@ def pointwise(problem: Problem, flat_draws: dict) -> tuple[dict, dict]:
         p, ll = fn(padded, data)
         preds.append(jax.tree.map(lambda x, m=m: np.asarray(x)[:m], p))
         lls.append(jax.tree.map(lambda x, m=m: np.asarray(x)[:m], ll))
-    cat = lambda parts: {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}  # noqa: E731
+    real = problem.obs.counts()  # a padded problem's rows past these are padding
+    cat = lambda parts: {  # noqa: E731
+        k: np.concatenate([q[k] for q in parts])[:, : real[k]] for k in parts[0]
+    }
     return cat(preds), cat(lls)
 
 

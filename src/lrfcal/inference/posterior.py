@@ -252,6 +252,9 @@ def assemble(
     chains, n_draws = next(iter(post.values())).shape[:2]
     prior = prior_program(spec, int(prior_draws))(jax.random.PRNGKey(seed + 2), problem.data)
     prior = {k: np.asarray(v)[None] for k, v in prior.items()}
+    if spec.padded and identified_dim(spec) == "obs":  # the rows of the data, no padding
+        post["log_identified"] = np.asarray(post["log_identified"])[..., : obs.n]
+        prior["log_identified"] = prior["log_identified"][..., : obs.n]
     idx = pointwise_draw_index(n_draws, obs.n, chains, pointwise_draws)
     thinned = _pointwise_groups(problem, post, prior, idx, seed)
     dims, coords = site_dims(problem)

@@ -43,6 +43,8 @@ __all__ = [
     "count_trace",
     "trace_counts",
     "NUTS_FIELDS",
+    "map_program",
+    "MAP_MAX_STEPS",
 ]
 
 #: Progress segments per NUTS run (warmup + draws cut into this many equal scans).
@@ -158,8 +160,9 @@ def potential(problem: Problem):
 
 
 # ----------------------------------------------------------------------------------- MAP
-@functools.lru_cache(maxsize=32)
-def _map_program(spec: Spec, max_steps: int):
+def map_program(spec: Spec, max_steps: int):
+    """(x0, data) -> (x, converged, steps) of the BFGS search (not jitted: callers jit
+    it, alone or vmapped over a batch of data sets)."""
     import optimistix as optx
 
     solver = optx.BFGS(rtol=MAP_RTOL, atol=MAP_ATOL)
@@ -173,7 +176,12 @@ def _map_program(spec: Spec, max_steps: int):
         ok = (sol.result == optx.RESULTS.successful) & jnp.isfinite(logp(sol.value, data))
         return sol.value, ok, sol.stats["num_steps"]
 
-    return jax.jit(run)
+    return run
+
+
+@functools.lru_cache(maxsize=32)
+def _map_program(spec: Spec, max_steps: int):
+    return jax.jit(map_program(spec, max_steps))
 
 
 @functools.lru_cache(maxsize=32)

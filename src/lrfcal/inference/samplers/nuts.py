@@ -22,6 +22,7 @@ from jax.sharding import Mesh, PartitionSpec
 from lrfcal.errors import SamplerError
 from lrfcal.inference.model import Problem, Spec, model
 from lrfcal.inference.samplers.core import (
+    MAP_MAX_STEPS,
     SEGMENTS,
     SamplerResult,
     check_sizes,
@@ -29,9 +30,10 @@ from lrfcal.inference.samplers.core import (
     count_trace,
     density,
     find_map,
+    map_program,
 )
 
-__all__ = ["run_nuts"]
+__all__ = ["run_nuts", "run_nuts_batch"]
 
 
 def _chain_devices(chains: int) -> int:
@@ -111,6 +113,132 @@ def _nuts_program(
     return jax.jit(init), jax.jit(segment)
 
 
+def _nuts_settings(chains, warmup, draws, target_accept, chain_method):
+    """Checked sizes, and (segment length, segments, chain method, devices)."""
+    check_sizes(chains, warmup, draws)
+    if not 0.0 < target_accept < 1.0:
+        raise SamplerError(f"target_accept must be in (0, 1), got {target_accept!r}")
+    total = warmup + draws
+    seg_len = -(-total // SEGMENTS)
+    n_seg = -(-total // seg_len)
+    if chain_method is None:
+        chain_method = "map" if jax.default_backend() == "cpu" else "vmap"
+    if chain_method not in ("map", "vmap"):
+        raise SamplerError(f"chain_method must be 'map' or 'vmap', got {chain_method!r}")
+    return seg_len, n_seg, chain_method, _chain_devices(chains)
+
+
+@functools.lru_cache(maxsize=16)
+def _batch_programs(spec: Spec, map_steps: int, *nuts_args):
+    """The MAP search (:func:`~lrfcal.inference.samplers.core.map_program`) and the NUTS
+    initialisation and segment (:func:`_nuts_program`), vmapped over a leading unit axis
+    of the data: one compiled program per spec, settings and batch size."""
+    init, segment = _nuts_program(spec, *nuts_args)
+    find = map_program(spec, map_steps)
+    return (
+        jax.jit(jax.vmap(find, (None, 0))),
+        jax.jit(jax.vmap(init, (None, 0, 0))),
+        jax.jit(jax.vmap(segment, (0, 0))),
+    )
+
+
+def run_nuts_batch(
+    problems: list[Problem],
+    *,
+    chains: int = 4,
+    warmup: int = 500,
+    draws: int = 1000,
+    seed: int = 0,
+    dense_mass: bool = True,
+    target_accept: float = 0.9,
+    max_tree_depth: int = 10,
+    init_at_map: bool = True,
+    chain_method: str | None = None,
+) -> list[SamplerResult]:
+    """:func:`run_nuts` on several problems of one spec at once (a fleet's units whose
+    rows fall in the same buckets): their data are stacked on a leading axis and every
+    program is vmapped over it, so a batch runs one compiled program. Each unit gets
+    the chain keys of ``seed``, as a :func:`run_nuts` call of its own would."""
+    spec = problems[0].spec
+    if any(p.spec != spec for p in problems):
+        raise SamplerError("run_nuts_batch: the problems of one batch must share a spec")
+    seg_len, n_seg, chain_method, n_dev = _nuts_settings(
+        chains, warmup, draws, target_accept, chain_method
+    )
+    d = density(spec, problems[0].data)
+    data = jax.tree.map(lambda *a: jnp.stack(a), *[p.data for p in problems])
+    t0 = time.perf_counter()
+    find, init, segment = _batch_programs(
+        spec,
+        MAP_MAX_STEPS,
+        warmup,
+        seg_len,
+        bool(dense_mass),
+        float(target_accept),
+        int(max_tree_depth),
+        n_dev,
+        chain_method,
+    )
+    n_units = len(problems)
+    x_init = jnp.broadcast_to(d.x0, (n_units,) + d.x0.shape)
+    maps: list = [None] * n_units
+    if init_at_map:
+        x_map, ok, steps = find(d.x0, data)
+        x_init = jnp.where(ok[:, None], x_map, x_init)
+        maps = [
+            {"x_map": np.asarray(x_map[u]), "converged": bool(ok[u]), "steps": int(steps[u])}
+            for u in range(n_units)
+        ]
+    keys = jax.random.split(jax.random.PRNGKey(seed), chains)
+    x_inits = jnp.broadcast_to(x_init[:, None], (n_units, chains) + d.x0.shape)
+    states = init(keys, x_inits, data)
+    recs = _run_segments(segment, states, data, n_seg, chains, seg_len, False, warmup + draws)
+    secs = (time.perf_counter() - t0) / n_units
+    out = []
+    for u, problem in enumerate(problems):
+        mine = [jax.tree.map(lambda a, u=u: np.asarray(a[u]), r) for r in recs]
+        samples, stats = _collect(mine, d, problem.data, chains, warmup, draws)
+        settings = _settings(
+            chains,
+            warmup,
+            draws,
+            dense_mass,
+            target_accept,
+            max_tree_depth,
+            n_dev,
+            chain_method,
+            init_at_map,
+        )
+        settings["batch_units"] = n_units
+        out.append(SamplerResult(samples, stats, settings, secs, {"map": maps[u]}))
+    return out
+
+
+def _settings(
+    chains,
+    warmup,
+    draws,
+    dense_mass,
+    target_accept,
+    max_tree_depth,
+    n_dev,
+    chain_method,
+    init_at_map,
+) -> dict:
+    return {
+        "sampler": "nuts",
+        "chains": chains,
+        "warmup": warmup,
+        "draws": draws,
+        "dense_mass": bool(dense_mass),
+        "target_accept": float(target_accept),
+        "max_tree_depth": int(max_tree_depth),
+        "chain_devices": n_dev,
+        "chain_method": chain_method,
+        "init_at_map": bool(init_at_map),
+    }
+
+
 def run_nuts(
     problem: Problem,
     *,
@@ -135,9 +263,9 @@ def run_nuts(
     ``init_to_value``) when ``init_at_map`` and the search converged; otherwise at the
     fixed uniform start (and ``extra["map"]`` says so).
     """
-    check_sizes(chains, warmup, draws)
-    if not 0.0 < target_accept < 1.0:
-        raise SamplerError(f"target_accept must be in (0, 1), got {target_accept!r}")
+    seg_len, n_seg, chain_method, n_dev = _nuts_settings(
+        chains, warmup, draws, target_accept, chain_method
+    )
     spec, data = problem.spec, problem.data
     d = density(spec, data)
     t0 = time.perf_counter()
@@ -147,13 +275,6 @@ def run_nuts(
         if map_info["converged"]:
             x_init = jnp.asarray(map_info["x_map"])
     total = warmup + draws
-    seg_len = -(-total // SEGMENTS)
-    n_seg = -(-total // seg_len)
-    if chain_method is None:
-        chain_method = "map" if jax.default_backend() == "cpu" else "vmap"
-    if chain_method not in ("map", "vmap"):
-        raise SamplerError(f"chain_method must be 'map' or 'vmap', got {chain_method!r}")
-    n_dev = _chain_devices(chains)
     init, segment = _nuts_program(
         spec,
         warmup,
@@ -170,18 +291,17 @@ def run_nuts(
     recs = _run_segments(segment, states, data, n_seg, chains, seg_len, progress, total)
     samples, stats = _collect(recs, d, data, chains, warmup, draws)
     secs = time.perf_counter() - t0
-    settings = {
-        "sampler": "nuts",
-        "chains": chains,
-        "warmup": warmup,
-        "draws": draws,
-        "dense_mass": bool(dense_mass),
-        "target_accept": float(target_accept),
-        "max_tree_depth": int(max_tree_depth),
-        "chain_devices": n_dev,
-        "chain_method": chain_method,
-        "init_at_map": bool(init_at_map),
-    }
+    settings = _settings(
+        chains,
+        warmup,
+        draws,
+        dense_mass,
+        target_accept,
+        max_tree_depth,
+        n_dev,
+        chain_method,
+        init_at_map,
+    )
     extra = {"map": map_info}
     return SamplerResult(samples, stats, settings, secs, extra)
 

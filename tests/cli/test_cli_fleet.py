@@ -1,0 +1,59 @@
+"""``lrfcal calibrate --by unit``: one posterior file per unit in the --out folder and
+the fleet summary table; a unit with a bad row is a line of the table (and exit 1), not
+the end of the run; fleet options without --by are refused."""
+
+import csv
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import DATA, MODELS
+
+from lrfcal.cli import main
+from lrfcal.inference.fleet import SUMMARY_COLUMNS
+from lrfcal.inference.posterior import read_posterior
+
+#: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
+DTYPE_PROMOTION = "standard"
+
+SCENE = MODELS / "kruapech2010.toml"
+PRIORS = MODELS / "kruapech2010_priors.toml"
+REF_A = DATA / "ref_a_kruapech_visibility.csv"
+TINY = ["--chains", "2", "--warmup", "60", "--draws", "60", "--no-progress"]
+
+pytestmark = pytest.mark.usefixtures("shared_compile_cache")
+
+
+def test_calibrate_by_unit_writes_a_file_per_unit_and_the_summary(tmp_path, capsys):
+    base = pd.read_csv(REF_A, comment="#")
+    parts = []
+    for unit, n in (("A-1", 24), ("A 2", 20), ("bad", 22)):
+        df = base.iloc[:n].copy()
+        df.insert(0, "unit", unit)
+        parts.append(df)
+    fleet = pd.concat(parts, ignore_index=True)
+    fleet.loc[44 + 3, "max_range_m"] = 0.0  # unit bad's 4th row: file row 49
+    data = tmp_path / "fleet.csv"
+    fleet.to_csv(data, index=False)
+    out = tmp_path / "fleet"
+    argv = ["calibrate", str(SCENE), str(data), "--priors", str(PRIORS), "--by", "unit"]
+    assert main([*argv, *TINY, "--out", str(out)]) == 1  # a unit did not calibrate
+    err = capsys.readouterr().err
+    assert f"error: unit bad: {data}: row 49, column 'max_range_m'" in err
+    assert sorted(p.name for p in out.iterdir()) == ["A-1.nc", "A_2.nc", "fleet_summary.csv"]
+    with open(out / "fleet_summary.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == SUMMARY_COLUMNS
+    assert [r["unit"] for r in rows] == ["A-1", "A 2", "bad"]
+    assert [r["n_rows"] for r in rows] == ["24", "20", ""]
+    assert rows[2]["error"].startswith(f"{data}: row 49, column 'max_range_m'")
+    dt = read_posterior(out / "A_2.nc")
+    assert dt["observed_data"].sizes["point"] == 20
+    c = dt["posterior"]["C"].values.ravel()
+    assert float(rows[1]["C_median"]) == pytest.approx(np.median(c), rel=1e-12)
+
+
+def test_fleet_options_need_by(tmp_path, capsys):
+    argv = ["calibrate", str(SCENE), str(REF_A), "--out", str(tmp_path / "p.nc")]
+    assert main([*argv, "--workers", "2"]) == 2
+    assert "--workers: only with --by" in capsys.readouterr().err
