@@ -21,6 +21,7 @@ writes them as a CSV.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import sys
@@ -87,11 +88,13 @@ def _units(observations_by_unit, by: str) -> dict[str, Observations | LrfcalErro
     out: dict[str, Observations | LrfcalError] = {}
     for unit, source in observations_by_unit.items():
         try:
-            out[str(unit)] = (
-                source if isinstance(source, Observations) else load_observations(source)
-            )
+            obs = source if isinstance(source, Observations) else load_observations(source)
         except LrfcalError as e:
             out[str(unit)] = e
+            continue
+        # one label per unit: a group that would only make every unit's spec its own
+        groups = {c: g for c, g in obs.groups.items() if c != by}
+        out[str(unit)] = dataclasses.replace(obs, groups=groups)
     if not out:
         raise ObservationError("calibrate_many: no units")
     return out
@@ -109,18 +112,21 @@ def _problem(scene, obs, priors, opts):
     )
 
 
-def _fit_batch(scene: Scene, batch: list, priors, opts: dict) -> list:
+def _fit_batch(scene: Scene, batch: list, width: int, priors, opts: dict) -> list:
     """[(unit, DataTree or LrfcalError)] for one batch of [(unit, Observations)] of one
-    spec (runs in this process or on a dask worker)."""
+    spec (runs in this process or on a dask worker). A NUTS batch runs ``width`` units
+    (the last unit repeated to fill a short batch, its copies' draws dropped), so every
+    batch of a spec is the same compiled program."""
     import jax
 
     jax.config.update("jax_enable_x64", True)  # as every lrfcal command (a no-op if set)
     problems = [(unit, _problem(scene, obs, priors, opts)) for unit, obs in batch]
     results: list = []
-    if opts["sampler"] == "nuts" and len(problems) > 1:
+    if opts["sampler"] == "nuts":
+        filled = [p for _, p in problems] + [problems[-1][1]] * (width - len(problems))
         try:
             results = run_nuts_batch(
-                [p for _, p in problems],
+                filled,
                 chains=4 if opts["chains"] is None else opts["chains"],
                 warmup=opts["warmup"],
                 draws=opts["draws"],
@@ -193,7 +199,8 @@ def calibrate_many(
             :class:`~lrfcal.inference.observations.Observations`, or what
             :func:`~lrfcal.inference.observations.load_observations` reads), or one
             table of every unit's rows, split by its column ``by``
-            (:func:`~lrfcal.inference.observations.split_observations`).
+            (:func:`~lrfcal.inference.observations.split_observations`). Either way a
+            unit's own ``by`` column is no group of its fit (one label per unit).
         priors: as :func:`lrfcal.calibrate` takes them, shared by every unit.
         client: a dask.distributed ``Client``: the batches run on its workers. None
             (default): everything runs in this process.
@@ -246,7 +253,7 @@ def calibrate_many(
             continue
         by_spec.setdefault(spec, []).append((unit, obs))
     batches = [
-        group[i : i + batch_size]
+        (group[i : i + batch_size], min(batch_size, len(group)))
         for group in by_spec.values()
         for i in range(0, len(group), batch_size)
     ]
@@ -265,11 +272,13 @@ def calibrate_many(
 def _run_batches(scene, batches, priors, opts, client):
     """Yield each batch's [(unit, result)] as it finishes."""
     if client is None:
-        for batch in batches:
-            yield _fit_batch(scene, batch, priors, opts)
+        for batch, width in batches:
+            yield _fit_batch(scene, batch, width, priors, opts)
         return
     dd = distributed()
-    futures = [client.submit(_fit_batch, scene, b, priors, opts, pure=False) for b in batches]
+    futures = [
+        client.submit(_fit_batch, scene, b, width, priors, opts, pure=False) for b, width in batches
+    ]
     for future in dd.as_completed(futures):
         yield future.result()
 

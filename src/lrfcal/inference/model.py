@@ -540,7 +540,7 @@ def bucket_size(n: int) -> int:
     smallest of 2^k and 1.5·2^k (12, 16, 24, 32, 48, 64, ...) at or above ``n``.
 
     Two sizes per octave: a padded fit does at most 1.5 times the row work of the
-    unpadded one (n just above 2^k), and row counts up to 10^4 fall into 21 buckets,
+    unpadded one (n just above 2^k), and row counts up to 10^4 fall into 22 buckets,
     so a fleet compiles a handful of programs whatever its row counts. Row counts that
     cluster, as units off one test plan do (25 to 32 rows), share a bucket."""
     n = int(n)
