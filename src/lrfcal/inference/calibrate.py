@@ -35,7 +35,15 @@ if TYPE_CHECKING:
     import numpyro.distributions as dist
     import pandas as pd
 
-__all__ = ["calibrate", "MAX_DRAWS", "MAX_CHAINS", "MAX_WARMUP"]
+__all__ = [
+    "calibrate",
+    "check_options",
+    "run_sampler",
+    "warn_if_map_start_failed",
+    "MAX_DRAWS",
+    "MAX_CHAINS",
+    "MAX_WARMUP",
+]
 
 SAMPLERS = ("nuts", "emcee", "map")
 #: Most stored draws: chains (or emcee walkers) × draws, and each of prior_draws and
@@ -56,7 +64,8 @@ _SAMPLER_OPTIONS = {
 }
 
 
-def _check_options(sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, kw):
+def check_options(sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, kw):
+    """The options of :func:`calibrate` (and :func:`lrfcal.calibrate_many`); OptionError."""
     if sampler not in SAMPLERS:
         raise OptionError(f"sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
     if likelihood not in LIKELIHOODS:
@@ -157,7 +166,7 @@ def calibrate(
     Raises:
         OptionError: a bad option or combination, before anything is compiled.
     """
-    _check_options(
+    check_options(
         sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, sampler_kw
     )
     if not isinstance(observations, Observations):
@@ -172,16 +181,16 @@ def calibrate(
         newton_steps=newton_steps,
         pad_rows=pad_rows,
     )
-    res = _run_sampler(
+    res = run_sampler(
         problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, sampler_kw
     )
-    _warn_if_map_start_failed(res)
+    warn_if_map_start_failed(res)
     return assemble(
         problem, res, seed=seed, prior_draws=prior_draws, pointwise_draws=pointwise_draws
     )
 
 
-def _run_sampler(problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, kw):
+def run_sampler(problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, kw):
     """The chosen sampler on ``problem``; its settings errors become OptionError."""
     try:
         if sampler == "nuts":
@@ -204,7 +213,7 @@ def _run_sampler(problem, sampler, chains, draws, warmup, seed, progress, laplac
         raise OptionError(str(e)) from None
 
 
-def _warn_if_map_start_failed(res: SamplerResult) -> None:
+def warn_if_map_start_failed(res: SamplerResult) -> None:
     """Say on stderr when a sampler could not start at the MAP point."""
     m = res.extra.get("map")
     if m is not None and not m["converged"] and res.settings["sampler"] != "map":

@@ -41,7 +41,7 @@ from lrfcal.errors import (
     OptionError,
     SamplerError,
 )
-from lrfcal.inference.calibrate import _check_options, _run_sampler, _warn_if_map_start_failed
+from lrfcal.inference.calibrate import check_options, run_sampler, warn_if_map_start_failed
 from lrfcal.inference.model import build_problem
 from lrfcal.inference.observations import Observations, load_observations, split_observations
 from lrfcal.inference.posterior import assemble
@@ -141,7 +141,7 @@ def _fit_batch(scene: Scene, batch: list, width: int, priors, opts: dict) -> lis
             res = (
                 results[i]
                 if results
-                else _run_sampler(
+                else run_sampler(
                     problem,
                     opts["sampler"],
                     opts["chains"],
@@ -153,7 +153,7 @@ def _fit_batch(scene: Scene, batch: list, width: int, priors, opts: dict) -> lis
                     opts["sampler_kw"],
                 )
             )
-            _warn_if_map_start_failed(res)
+            warn_if_map_start_failed(res)
             dt = assemble(
                 problem,
                 res,
@@ -219,7 +219,7 @@ def calibrate_many(
         OptionError: a bad option, before anything is compiled.
         ObservationError: a table that cannot be split at all (no ``by`` column).
     """
-    _check_options(
+    check_options(
         sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, sampler_kw
     )
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:

@@ -82,9 +82,10 @@ def pointwise(problem: Problem, flat_draws: dict) -> tuple[dict, dict]:
         preds.append(jax.tree.map(lambda x, m=m: np.asarray(x)[:m], p))
         lls.append(jax.tree.map(lambda x, m=m: np.asarray(x)[:m], ll))
     real = problem.obs.counts()  # a padded problem's rows past these are padding
-    cat = lambda parts: {  # noqa: E731
-        k: np.concatenate([q[k] for q in parts])[:, : real[k]] for k in parts[0]
-    }
+
+    def cat(parts: list) -> dict:
+        return {k: np.concatenate([q[k] for q in parts])[:, : real[k]] for k in parts[0]}
+
     return cat(preds), cat(lls)
 
 
