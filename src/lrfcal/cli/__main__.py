@@ -4,4 +4,5 @@ import sys
 
 from lrfcal.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not again in a worker process that re-imports it
+    sys.exit(main())
