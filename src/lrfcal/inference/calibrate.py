@@ -35,7 +35,15 @@ if TYPE_CHECKING:
     import numpyro.distributions as dist
     import pandas as pd
 
-__all__ = ["calibrate", "MAX_DRAWS", "MAX_CHAINS", "MAX_WARMUP"]
+__all__ = [
+    "calibrate",
+    "check_options",
+    "run_sampler",
+    "warn_if_map_start_failed",
+    "MAX_DRAWS",
+    "MAX_CHAINS",
+    "MAX_WARMUP",
+]
 
 SAMPLERS = ("nuts", "emcee", "map")
 #: Most stored draws: chains (or emcee walkers) × draws, and each of prior_draws and
@@ -56,7 +64,8 @@ _SAMPLER_OPTIONS = {
 }
 
 
-def _check_options(sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, kw):
+def check_options(sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, kw):
+    """The options of :func:`calibrate` (and :func:`lrfcal.calibrate_many`); OptionError."""
     if sampler not in SAMPLERS:
         raise OptionError(f"sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
     if likelihood not in LIKELIHOODS:
@@ -118,6 +127,7 @@ def calibrate(
     laplace_draws: int = 1000,
     newton_steps: int = DEFAULT_NEWTON_STEPS,
     pointwise_draws: int | None = None,
+    pad_rows: bool = True,
     **sampler_kw,
 ) -> xr.DataTree:
     """Infer C, ρ, α, cos φ (those with priors) and sigma_obs from observations.
@@ -141,6 +151,11 @@ def calibrate(
             forecast uses it unless told otherwise).
         pointwise_draws: draws per chain kept in the per-row groups (predictive, log
             likelihood); None keeps all while rows × draws ≤ :data:`POINTWISE_BUDGET`.
+        pad_rows: pad each row kind to a bucket size
+            (:func:`lrfcal.inference.model.bucket_size`: 27, 30 and 31 rows all run as
+            32) with a mask, so data sets of nearby row counts reuse one compiled
+            program; the posterior is the unpadded one (padded rows add exactly 0 to
+            the log density and are in no group of the tree). False: the exact shape.
         sampler_kw: NUTS: ``dense_mass``, ``target_accept``, ``max_tree_depth``,
             ``init_at_map``; emcee: ``walkers``.
 
@@ -151,7 +166,7 @@ def calibrate(
     Raises:
         OptionError: a bad option or combination, before anything is compiled.
     """
-    _check_options(
+    check_options(
         sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, sampler_kw
     )
     if not isinstance(observations, Observations):
@@ -164,17 +179,18 @@ def calibrate(
         likelihood=likelihood,
         robust=robust,
         newton_steps=newton_steps,
+        pad_rows=pad_rows,
     )
-    res = _run_sampler(
+    res = run_sampler(
         problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, sampler_kw
     )
-    _warn_if_map_start_failed(res)
+    warn_if_map_start_failed(res)
     return assemble(
         problem, res, seed=seed, prior_draws=prior_draws, pointwise_draws=pointwise_draws
     )
 
 
-def _run_sampler(problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, kw):
+def run_sampler(problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, kw):
     """The chosen sampler on ``problem``; its settings errors become OptionError."""
     try:
         if sampler == "nuts":
@@ -197,7 +213,7 @@ def _run_sampler(problem, sampler, chains, draws, warmup, seed, progress, laplac
         raise OptionError(str(e)) from None
 
 
-def _warn_if_map_start_failed(res: SamplerResult) -> None:
+def warn_if_map_start_failed(res: SamplerResult) -> None:
     """Say on stderr when a sampler could not start at the MAP point."""
     m = res.extra.get("map")
     if m is not None and not m["converged"] and res.settings["sampler"] != "map":
