@@ -21,8 +21,6 @@ PRIORS = MODELS / "kruapech2010_priors.toml"
 REF_A = DATA / "ref_a_kruapech_visibility.csv"
 TINY = ["--chains", "2", "--warmup", "60", "--draws", "60", "--no-progress"]
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
-
 
 def test_calibrate_by_unit_writes_a_file_per_unit_and_the_summary(tmp_path, capsys):
     base = pd.read_csv(REF_A, comment="#")

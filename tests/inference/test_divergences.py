@@ -26,7 +26,6 @@ from lrfcal.inference.samplers.nuts import run_nuts
 #: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
 DTYPE_PROMOTION = "standard"
 
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
 
 #: Four point rows of the Kruapech LRF at two stated visibilities (α known, C, ρ, cos φ
 #: and sigma_obs free under the default priors): made by hand, ranges a few percent

@@ -16,11 +16,12 @@ import lrfcal
 from lrfcal.errors import LrfcalError, ObservationError
 from lrfcal.inference.calibrate import calibrate
 from lrfcal.inference.fleet import SUMMARY_COLUMNS, calibrate_many, fleet_summary
-from lrfcal.inference.model import BUCKET_MIN, bucket_size, build_problem
+from lrfcal.inference.model import BUCKET_MIN, bucket_size, build_problem, noise_scaled
 from lrfcal.inference.observations import load_observations, split_observations
 from lrfcal.inference.pointwise import pointwise
 from lrfcal.inference.posterior import read_posterior, write_posterior
 from lrfcal.inference.samplers.core import density, find_map
+from lrfcal.inference.samplers.nuts import run_nuts, run_nuts_batch
 
 #: numpyro samples in this module: standard dtype promotion (tests/conftest.py).
 DTYPE_PROMOTION = "standard"
@@ -29,8 +30,6 @@ SCENE = MODELS / "kruapech2010.toml"
 PRIORS = MODELS / "kruapech2010_priors.toml"
 REF_A = DATA / "ref_a_kruapech_visibility.csv"
 TINY = {"chains": 2, "warmup": 60, "draws": 60, "progress": False}
-
-pytestmark = pytest.mark.usefixtures("shared_compile_cache")
 
 
 class CompileCounter:
@@ -185,6 +184,26 @@ def test_calibrate_many_is_each_unit_alone_and_reports_a_bad_unit(ref):
         rtol=1e-9,
     )
     assert rows[1]["n_rows"] == 30 and rows[1]["gate"].split(":")[0] in ("passed", "failed")
+
+
+def test_noise_scaled_units_get_their_own_noise_scaling_in_a_batch():
+    """Units whose free parameters are the ridge and sigma_obs only (α from the stated
+    visibility, default priors) take the ridge's noise scaling, fitted at each unit's
+    own MAP point: in a batch the same power as in a run of their own. (The draws are
+    not compared: the vmapped MAP search ends within its tolerance of the single one,
+    about 1e-9 apart here, and NUTS trajectories amplify any such difference.)"""
+    scene = lrfcal.load_scene(SCENE)
+    problems = []
+    for ranges in ([3400.0, 3300.0, 2500.0, 2400.0], [3200.0, 3350.0, 2450.0, 2600.0]):
+        df = pd.DataFrame({"max_range_m": ranges, "visibility_km": [20.0, 20.0, 5.0, 5.0]})
+        problems.append(build_problem(scene, load_observations(df)))
+    assert noise_scaled(problems[0].spec) and problems[0].spec == problems[1].spec
+    kw = {"chains": 2, "warmup": 20, "draws": 20, "seed": 1}
+    batch = run_nuts_batch(problems, **kw)
+    for problem, res in zip(problems, batch, strict=True):
+        alone = run_nuts(problem, **kw).extra["map"]["noise_power"]
+        assert 0 < alone <= 1
+        np.testing.assert_allclose(res.extra["map"]["noise_power"], alone, rtol=1e-6)
 
 
 def test_a_dask_cluster_gives_the_in_process_numbers(ref):

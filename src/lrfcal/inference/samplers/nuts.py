@@ -182,6 +182,7 @@ def run_nuts_batch(
     n_units = len(problems)
     x_init = jnp.broadcast_to(d.x0, (n_units,) + d.x0.shape)
     maps: list = [None] * n_units
+    units = [p.data for p in problems]
     if init_at_map:
         x_map, ok, steps = find(d.x0, data)
         x_init = jnp.where(ok[:, None], x_map, x_init)
@@ -189,15 +190,26 @@ def run_nuts_batch(
             {"x_map": np.asarray(x_map[u]), "converged": bool(ok[u]), "steps": int(steps[u])}
             for u in range(n_units)
         ]
+        if "ridge_noise" in data:  # each converged unit's own noise scaling, as run_nuts
+            starts = []
+            for u in range(n_units):
+                if maps[u]["converged"]:
+                    units[u], start = _noise_scaled(spec, d, units[u], x_map[u])
+                    maps[u]["noise_power"] = float(units[u]["ridge_noise"][1])
+                    starts.append(start)
+                else:
+                    starts.append(x_init[u])
+            x_init = jnp.stack(starts)
+            data = dict(data, ridge_noise=jnp.stack([u["ridge_noise"] for u in units]))
     keys = jax.random.split(jax.random.PRNGKey(seed), chains)
     x_inits = jnp.broadcast_to(x_init[:, None], (n_units, chains) + d.x0.shape)
     states = init(keys, x_inits, data)
     recs = _run_segments(segment, states, data, n_seg, chains, seg_len, False, warmup + draws)
     secs = (time.perf_counter() - t0) / n_units
     out = []
-    for u, problem in enumerate(problems):
+    for u in range(n_units):
         mine = [jax.tree.map(lambda a, u=u: np.asarray(a[u]), r) for r in recs]
-        samples, stats = _collect(mine, d, problem.data, chains, warmup, draws)
+        samples, stats = _collect(mine, d, units[u], chains, warmup, draws)
         settings = _settings(
             chains,
             warmup,
