@@ -64,7 +64,9 @@ def run(args) -> int:
             raise UserError(f"--availability: must be in (0, 1), got {a:g}")
     out = _check_out(args)
     setup_jax()
-    from lrfcal.decisions.sitemap import availability_map
+    from lrfcal.decisions.sitemap import availability_map, require_extras
+
+    require_extras(out, bool(args.scheduler) or args.workers is not None)  # before reading
 
     ranges = ranges_km(args.ranges_km) if args.ranges_km is not None else None
     posterior, scene = load_posterior_and_scene(args)

@@ -64,6 +64,7 @@ __all__ = [
     "Sites",
     "read_sites",
     "availability_map",
+    "require_extras",
     "synthetic_sites",
     "write_synthetic_sites",
     "MAP_CURVES",
@@ -370,6 +371,20 @@ class _Closing:
         self.cluster.close()
 
 
+def require_extras(out: str | Path | None, distributed: bool) -> None:
+    """MissingExtraError (naming ``lrfcal[distributed]``) unless the optional modules a
+    map run needs are installed: zarr for a ``.zarr`` output, dask.distributed when
+    ``distributed`` (a client, a scheduler address or local workers). Callers check it
+    before any work (the CLI before it reads the posterior)."""
+    if distributed:
+        _distributed()
+    if out is not None and Path(out).suffix.lower() == ".zarr":
+        try:
+            import zarr  # noqa: F401
+        except ImportError:
+            raise MissingExtraError(_EXTRA, ["zarr"], "site maps in .zarr stores") from None
+
+
 def _distributed():
     """The ``distributed`` module, or MissingExtraError naming ``lrfcal[distributed]``."""
     try:
@@ -447,8 +462,7 @@ def availability_map(
     Returns:
         The map Dataset (dims site, range_m, quantile, level), loaded in memory.
     """
-    if client is not None or workers is not None:
-        _distributed()  # before any work
+    require_extras(out, client is not None or workers is not None)  # before any work
     sites = read_sites(sites)
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ForecastError(f"chunk: expected an integer >= 1 (sites per chunk), got {chunk!r}")
@@ -458,11 +472,6 @@ def availability_map(
         raise ForecastError(f"{out}: unknown map suffix {out.suffix!r} (use .zarr or .nc)")
     if resume and suffix != ".zarr":
         raise ForecastError("resume: needs a .zarr output")
-    if suffix == ".zarr":
-        try:
-            import zarr  # noqa: F401
-        except ImportError:
-            raise MissingExtraError(_EXTRA, ["zarr"], "site maps in .zarr stores") from None
     post = as_posterior(posterior, ForecastError)
     base_scene = scene_from_posterior(post) if scene is None else scene
     _check_ranges(sites, base_scene)
