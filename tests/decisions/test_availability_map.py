@@ -197,10 +197,13 @@ def test_cli_map_writes_the_map(ref_posterior_path, in_process, tmp_path, capsys
     out = tmp_path / "map.nc"
     argv = ["map", str(ref_posterior_path), "--sites", str(sites), "--out", str(out)]
     argv += ["--ranges-km", "0.5:8:0.5", "--max-draws", str(DRAWS), "--chunk", "2"]
-    assert main([*argv, "--no-progress"]) == 0
+    assert main([*argv, "--no-progress", "--plot", str(tmp_path / "map.png")]) == 0
     ds = xr.load_dataset(out)
     assert ds.sizes["site"] == 5 and "posterior_gate" in ds.attrs
-    assert "range reached 90% of the time" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "range reached 90% of the time" in said and f"wrote {tmp_path / 'map.png'}" in said
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main([*argv, "--plot", str(tmp_path / "map.xyz")]) == 2  # before any work
 
 
 def test_cli_map_refuses_bad_options_in_one_line(ref_posterior_path, tmp_path, capsys, monkeypatch):

@@ -340,3 +340,41 @@ def test_report_tables(ref_posterior, ref_scene, models_dir, sweep):
     sampler = next(r for r in repro.splitlines() if r.startswith("| sampler"))
     assert "{" not in sampler and json.loads(ref_posterior.attrs["sampler_settings"])
     assert "ln(C·ρ·cos φ)" in html.posterior_summary(ref_posterior)
+
+
+def _site_map(placed: bool):
+    """A hand-made site map of 4 sites (the variables lrfcal map writes): medians 3, 1,
+    4 and 2 km, bands ±0.5 km below and +1 km above."""
+    import xarray as xr
+
+    mid = np.array([3.0, 1.0, 4.0, 2.0]) * 1e3
+    q = np.stack([mid - 500.0, mid, mid + 1000.0], axis=1)[:, :, None]  # site, quantile, level
+    coords = {"site": np.arange(4), "quantile": [0.05, 0.5, 0.95], "level": [0.9]}
+    if placed:
+        coords |= {"lat": ("site", [50.0, 51.0, 52.0, 53.0]), "lon": ("site", [4.0, 5, 6, 7])}
+    dims = ("site", "quantile", "level")
+    return xr.Dataset({"range_at_availability_quantiles": (dims, q)}, coords, {"scene": "s"})
+
+
+def test_site_map_places_colours_and_sorts_the_sites():
+    fig = figures.plot_site_map(_site_map(placed=True))
+    where, sorted_ax = fig.axes[0], fig.axes[1]
+    dots = where.collections[0]
+    np.testing.assert_array_equal(dots.get_offsets(), [[4, 50], [5, 51], [6, 52], [7, 53]])
+    np.testing.assert_array_equal(dots.get_array(), [3.0, 1.0, 4.0, 2.0])  # km
+    assert where.get_xlabel() == "longitude [°]" and where.get_ylabel() == "latitude [°]"
+    bar = fig.axes[2]  # the colour bar
+    assert bar.get_ylabel() == "range reached 90% of the time [km], median"
+    line = sorted_ax.lines[0]
+    np.testing.assert_array_equal(line.get_xdata(), [1, 2, 3, 4])
+    np.testing.assert_array_equal(line.get_ydata(), [1.0, 2.0, 3.0, 4.0])  # sorted medians
+    segments = sorted_ax.collections[0].get_segments()  # the bands: median -0.5 .. +1 km
+    np.testing.assert_allclose(
+        [s[:, 1] for s in segments], [[0.5, 2], [1.5, 3], [2.5, 4], [3.5, 5]]
+    )
+    assert sorted_ax.get_ylabel() == "range reached 90% of the time [km]"
+    assert "site map: s" in [t.get_text() for t in texts(fig)]
+    plt.close(fig)
+    fig = figures.plot_site_map(_site_map(placed=False))  # no coordinates: the sorted panel
+    assert len(fig.axes) == 1 and fig.axes[0].get_xlabel() == "site, sorted by the median"
+    plt.close(fig)

@@ -21,6 +21,7 @@ from lrfcal.cli.common import (
     summary_stream,
     write_outputs,
 )
+from lrfcal.cli.paths import FIGURE
 from lrfcal.errors import UserError
 
 #: R_p's detection probability when --pd is not given (without --climatology)
@@ -30,7 +31,7 @@ DEFAULT_AVAILABILITY = (0.9,)
 
 PATHS = (
     ("posterior", "scene", "climatology"),
-    (("out", (".csv", ".nc")), ("plot", None)),
+    (("out", (".csv", ".nc")), ("plot", FIGURE)),
     None,
     (),
 )
@@ -65,16 +66,6 @@ def _check_options(args):
     out = Path(args.out) if args.out else None
     if out is not None and out.suffix.lower() not in (".csv", ".nc"):
         raise UserError(f"--out: unknown suffix {out.suffix or '(none)'!r} (use .csv or .nc)")
-    if args.plot:
-        from matplotlib.figure import Figure
-
-        kinds = Figure().canvas.get_supported_filetypes()
-        suffix = Path(args.plot).suffix.lower().lstrip(".")
-        if suffix not in kinds:
-            raise UserError(
-                f"--plot: unknown suffix {Path(args.plot).suffix or '(none)'!r} "
-                f"(use one of {', '.join('.' + k for k in sorted(kinds))})"
-            )
     if not args.climatology and (args.availability or args.climatology_nodes is not None):
         raise UserError("--availability and --climatology-nodes need --climatology")
     if args.pd is not None and not 0.0 < args.pd < 1.0:

@@ -17,12 +17,13 @@ from lrfcal.cli.common import (
     ranges_km,
     setup_jax,
 )
+from lrfcal.cli.paths import FIGURE
 from lrfcal.errors import UserError
 
 __all__ = ["PATHS", "add_parser", "run"]
 
 #: --out is a folder (a Zarr store) or a file (.nc): its rules are checked in run()
-PATHS = (("posterior", "scene", "sites"), (), None, ())
+PATHS = (("posterior", "scene", "sites"), (("plot", FIGURE),), None, ())
 
 DEFAULT_AVAILABILITY = (0.9,)
 
@@ -100,12 +101,21 @@ def run(args) -> int:
             f"max {r.max():.2f} km"
         )
     print(f"wrote {out}", file=sys.stdout)
+    if args.plot:
+        from lrfcal.report.figures import plot_site_map, save_figure
+
+        save_figure(plot_site_map(ds), args.plot)
+        print(f"wrote {args.plot}", file=sys.stdout)
     return 0
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("map", help="availability at many sites (a site map)")
     p.add_argument("posterior", help="posterior .nc from lrfcal calibrate")
+    p.add_argument(
+        "--plot",
+        help="site-map figure, e.g. M.png: the range at the first --availability per site",
+    )
     p.add_argument(
         "--sites",
         required=True,

@@ -444,14 +444,16 @@ def availability_map(
         posterior: a posterior DataTree or the path of a posterior file (a path is
             what workers read; a DataTree travels in every task).
         sites: a site set (module docstring): a Dataset or a netCDF path.
-        scene, ranges_m, levels, p, credibility, quantiles, max_draws, seed, method,
-            newton_steps, dtype: as :func:`lrfcal.decisions.availability.availability`
-            (one draw subset and one range grid for all sites; default grid: the
+        scene: as :func:`lrfcal.decisions.availability.availability`, and so are
+            ``ranges_m``, ``levels``, ``p``, ``credibility``, ``quantiles``,
+            ``max_draws``, ``seed``, ``method``, ``newton_steps`` and ``dtype`` (one
+            draw subset and one range grid for all sites; default grid: the
             single-site default of the pooled extreme readings).
         chunk: sites per chunk (a task; a region of the Zarr store).
         client: a ``dask.distributed`` Client or a scheduler address (the
-            ``lrfcal[distributed]`` extra); ``workers``: start a LocalCluster of that
-            many processes instead. Neither: every chunk in this process, in order.
+            ``lrfcal[distributed]`` extra). Neither it nor ``workers``: every chunk in
+            this process, in order.
+        workers: start a LocalCluster of that many processes instead of ``client``.
         out: write the map to a ``.zarr`` store chunk by chunk (``lrfcal[distributed]``
             extra: zarr), or to a ``.nc`` file at the end; None: only return it.
         resume: continue the ``OUT.partial`` store of an interrupted run (same inputs

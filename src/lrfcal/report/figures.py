@@ -25,6 +25,7 @@ __all__ = [
     "plot_pd_bands",
     "plot_budget",
     "plot_forecast_summary",
+    "plot_site_map",
     "save_figure",
     "plain_log_axis",
 ]
@@ -362,6 +363,45 @@ def plot_forecast_summary(ds, budget: bool = True):
         axes[1].set_axis_off()
     if budget:
         plot_budget(ds, axes[2])
+    return fig
+
+
+def plot_site_map(ds, level: float | None = None):
+    """A site map (``lrfcal map``): the range reached at availability ``level`` (default
+    the first of the map's levels), posterior median, per site. Left, where the sites
+    have ``lat`` and ``lon`` coordinates: the sites at their place, coloured by it.
+    Right: the sites sorted by it, each with its credible band (the map's outer range
+    quantiles)."""
+    q = ds["range_at_availability_quantiles"]
+    lev = float(ds["level"].values[0]) if level is None else float(level)
+    q = q.sel(level=lev, method="nearest")
+    qs = ds["quantile"].values
+    mid = q.sel(quantile=0.5, method="nearest").values / 1e3
+    lo, hi = q.sel(quantile=qs.min()).values / 1e3, q.sel(quantile=qs.max()).values / 1e3
+    what = f"range reached {lev:.0%} of the time [km]"
+    placed = "lat" in ds.coords and "lon" in ds.coords
+    fig, axes = plt.subplots(
+        1, 2 if placed else 1, figsize=(10.5 if placed else 5.5, 4.2), layout="constrained"
+    )
+    axes = np.atleast_1d(axes)
+    if placed:
+        ax = axes[0]
+        dots = ax.scatter(ds["lon"].values, ds["lat"].values, c=mid, cmap="viridis", s=28)
+        fig.colorbar(dots, ax=ax, label=f"{what}, median")
+        ax.set_xlabel("longitude [°]")
+        ax.set_ylabel("latitude [°]")
+        ax.set_title(f"{ds.sizes['site']} sites")
+    ax = axes[-1]
+    order = np.argsort(mid, kind="stable")
+    rank = np.arange(1, len(order) + 1)
+    band = np.vstack([mid[order] - lo[order], hi[order] - mid[order]])
+    ax.errorbar(rank, mid[order], yerr=band, fmt="o", ms=3, lw=0.8, color="C0")
+    ax.set_xlabel("site, sorted by the median")
+    ax.set_ylabel(what)
+    ax.set_title(f"median and {qs.min():g}–{qs.max():g} quantiles over the posterior")
+    scene = ds.attrs.get("scene")
+    if scene:
+        fig.suptitle(f"site map: {scene}")
     return fig
 
 
