@@ -154,7 +154,7 @@ def measure(ctx, path, n_sites: int, n_t: int, draws: int, n_year: int, clusters
             n_y,
             float("nan"),
             "n/a (the cost of an hourly year per site)",
-            "",
+            "none: a cost row, no accuracy compared",
             series="8760 hours",
             item="site",
         )

@@ -279,9 +279,10 @@ def bench_fast_knob(tmp_path_factory):
 # conditions; truth C = 0.3, rho = 0.21, cos phi = 0.5, data/README.md), fitted once per
 # session and shared by the design, availability, plan and compare tests.
 # init_at_map=False skips the MAP start: its compile costs more than these short runs
+# 2 x 500 draws: its gate passes with a margin (R-hat 1.0035; 2 x 300 gave 1.011 > 1.01)
 SMALL_NUTS = {
     "chains": 2,
-    "draws": 300,
+    "draws": 500,
     "warmup": 300,
     "progress": False,
     "init_at_map": False,

@@ -428,9 +428,12 @@ def test_ctrl_c_during_start_up(tmp_path, delay):
     if returncode == 0:
         pytest.skip("the run finished before the signal")
     assert returncode == 130, err
-    assert [ln for ln in err.splitlines() if ln.strip()] == [
-        f"error: lrfcal calibrate: interrupted (Ctrl-C); {out} left as before"
-    ] or [ln for ln in err.splitlines() if ln.strip()] == ["error: lrfcal: interrupted (Ctrl-C)"]
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    if delay != "early" and lines and lines[0].startswith("calibrating "):
+        lines = lines[1:]  # JAX loaded within the delay: the run had begun (its first line)
+    assert lines == [f"error: lrfcal calibrate: interrupted (Ctrl-C); {out} left as before"] or (
+        lines == ["error: lrfcal: interrupted (Ctrl-C)"]
+    )
     assert not out.exists()
 
 

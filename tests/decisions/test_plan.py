@@ -230,8 +230,17 @@ def test_cli_outputs(ref_posterior_path, data_dir, tmp_path, capsys):
     assert list(df["rank"]) == list(range(1, 16)) and fig.stat().st_size > 0
     rc = main([*argv[:-4], "--target", "rmax:nonsense=1"])
     assert rc == 2 and "nonsense" in capsys.readouterr().err
-    assert main([*argv[:4], "--inner-draws", "600"]) == 2  # more than the pool allows
-    assert "inner_draws 600" in capsys.readouterr().err
+    pool = int(
+        np.prod(
+            [
+                v
+                for k, v in lrfcal.read_posterior(ref_posterior_path)["posterior"].sizes.items()
+                if k in ("chain", "draw")
+            ]
+        )
+    )
+    assert main([*argv[:4], "--inner-draws", str(pool + 1)]) == 2  # more than the pool holds
+    assert f"inner_draws {pool + 1}: the posterior has only {pool} draws" in capsys.readouterr().err
 
 
 def test_load_candidates_kinds(ref_posterior, data_dir):
