@@ -55,3 +55,21 @@ def test_fleet_options_need_by(tmp_path, capsys):
     argv = ["calibrate", str(SCENE), str(REF_A), "--out", str(tmp_path / "p.nc")]
     assert main([*argv, "--workers", "2"]) == 2
     assert "--workers: only with --by" in capsys.readouterr().err
+
+
+def test_a_bad_by_column_or_clashing_unit_files_are_refused_before_any_work(tmp_path, capsys):
+    """Checked before the run starts (no 'calibrating ...' line): a --by column the table
+    lacks; two units whose labels give one file name (``a/b`` and ``a_b`` both
+    ``a_b.nc``: the second would overwrite the first)."""
+    data = tmp_path / "fleet.csv"
+    data.write_text("unit,max_range_m,visibility_km\na/b,3400,20\na_b,3300,20\nc,3350,20\n")
+    argv = ["calibrate", str(SCENE), str(data), "--by", "condition", "--out", str(tmp_path / "f")]
+    assert main([*argv, *TINY]) == 2
+    err = capsys.readouterr().err
+    header = f"error: {data}: row 1 (header)"
+    assert err.splitlines() == [f"{header}: no column 'condition' to split the rows by"]
+    argv[argv.index("condition")] = "unit"
+    assert main([*argv, *TINY]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and err.startswith("error: --by unit: units 'a/b' and 'a_b'")
+    assert not list((tmp_path / "f").glob("*.nc"))

@@ -126,19 +126,30 @@ def run_fleet(args) -> int:
 
     import lrfcal
     from lrfcal.inference.fleet import calibrate_many, fleet_summary, write_fleet_summary
+    from lrfcal.inference.observations import split_observations
     from lrfcal.inference.posterior import write_posterior
     from lrfcal.inference.priors import load_priors, scene_priors
 
     scene = lrfcal.load_scene(args.scene)
     priors = load_priors(args.priors) if args.priors else scene_priors(scene)
     out = Path(args.out)
+    units = split_observations(args.data, by=args.by)  # a bad --by column: before any work
+    files: dict[str, str] = {}
+    for unit in units:
+        name = f"{safe_name(unit)}.nc"
+        if name in files:
+            raise UserError(
+                f"--by {args.by}: units {files[name]!r} and {unit!r} would both be written "
+                f"to {out / name}; give them labels that differ in letters, digits, - _ or ."
+            )
+        files[name] = unit
     with contextlib.ExitStack() as stack:
         client = _client(args, stack)
         where = "in this process" if client is None else f"on {client.scheduler.address}"
         print(f"calibrating {scene.name} on {args.data} by {args.by} {where}", file=sys.stderr)
         results = calibrate_many(
             scene,
-            args.data,
+            units,
             priors,
             client=client,
             by=args.by,

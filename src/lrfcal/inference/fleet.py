@@ -87,6 +87,9 @@ def _units(observations_by_unit, by: str) -> dict[str, Observations | LrfcalErro
         return dict(split_observations(observations_by_unit, by))
     out: dict[str, Observations | LrfcalError] = {}
     for unit, source in observations_by_unit.items():
+        if isinstance(source, LrfcalError):  # a unit split_observations could not read
+            out[str(unit)] = source
+            continue
         try:
             obs = source if isinstance(source, Observations) else load_observations(source)
         except LrfcalError as e:
@@ -197,7 +200,8 @@ def calibrate_many(
         scene: the system, shared by every unit.
         observations_by_unit: unit label -> observations (an
             :class:`~lrfcal.inference.observations.Observations`, or what
-            :func:`~lrfcal.inference.observations.load_observations` reads), or one
+            :func:`~lrfcal.inference.observations.load_observations` reads, or the
+            error that reading them gave, as ``split_observations`` returns it), or one
             table of every unit's rows, split by its column ``by``
             (:func:`~lrfcal.inference.observations.split_observations`). Either way a
             unit's own ``by`` column is no group of its fit (one label per unit).
