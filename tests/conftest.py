@@ -224,6 +224,34 @@ def pytest_collection_modifyitems(config, items):
         item.add_marker(pytest.mark.xdist_group(group.get(name, name)))
 
 
+class CompileCounter:
+    """Counts XLA backend compilations while active (``with compiles: ...``; then
+    ``compiles.n``). One listener for the whole session: JAX has no way to remove one."""
+
+    EVENT = "/jax/core/compile/backend_compile_duration"
+
+    def __init__(self):
+        self.n, self.active = 0, False
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+
+    def _listen(self, event, duration, **kw):
+        if self.active and event == self.EVENT:
+            self.n += 1
+
+    def __enter__(self):
+        self.n, self.active = 0, True
+        return self
+
+    def __exit__(self, *exc):
+        self.active = False
+
+
+@pytest.fixture(scope="session")
+def compiles():
+    """A :class:`CompileCounter` shared by every test of this process."""
+    return CompileCounter()
+
+
 @pytest.fixture(scope="session")
 def models_dir():
     return MODELS

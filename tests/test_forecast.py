@@ -538,3 +538,12 @@ def test_band_equals_np_quantile_over_draws(posterior, scene, kw):
     np.testing.assert_allclose(ds.p_detect_var_epistemic.values, pd.var(0), atol=1e-12)
     share = ds.attrs["p_detect_band_sorted_share"]
     assert share == 1.0 if skip else share < 1.0
+
+
+def test_the_text_budget_names_the_identified_product(posterior):
+    """The budget's ``log_identified`` input is printed as the product it stands for
+    (the first-order index of ln x is that of x), never as the internal variable name."""
+    ds = lrfcal.forecast(posterior, None, RANGES[::4], visibility_km=[5.0])
+    assert "log_identified" in ds.parameter.values  # the dataset keeps the variable name
+    line = [ln for ln in format_forecast(ds).splitlines() if ln.startswith("Uncertainty budget")]
+    assert len(line) == 1 and "C*rho*cos_phi " in line[0] and "log_identified" not in line[0]

@@ -83,6 +83,11 @@ class ClimatologyError(LrfcalError, ValueError):
     """A bad climatology file or spec (names the file, row and column)."""
 
 
+class ClusterError(LrfcalError, ValueError):
+    """A dask cluster that cannot be used as asked (bad ``workers``, an address that does
+    not answer); one line."""
+
+
 class CompareError(LrfcalError, ValueError):
     """Posteriors that cannot be compared (one line naming the file)."""
 

@@ -57,6 +57,19 @@ def test_fleet_options_need_by(tmp_path, capsys):
     assert "--workers: only with --by" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["calibrate", "map"])
+def test_scheduler_and_workers_together_are_a_usage_error(tmp_path, capsys, command):
+    """One option group in both commands: argparse refuses the pair before any work."""
+    if command == "calibrate":
+        argv = ["calibrate", str(SCENE), str(REF_A), "--by", "unit", "--out", str(tmp_path)]
+    else:
+        argv = ["map", str(tmp_path / "p.nc"), "--sites", "s.nc", "--out", "m.zarr"]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"])
+    assert e.value.code == 2
+    assert "argument --workers: not allowed with argument --scheduler" in capsys.readouterr().err
+
+
 def test_a_bad_by_column_or_clashing_unit_files_are_refused_before_any_work(tmp_path, capsys):
     """Checked before the run starts (no 'calibrating ...' line): a --by column the table
     lacks; two units whose labels give one file name (``a/b`` and ``a_b`` both

@@ -12,6 +12,7 @@ import os
 import numpy as np
 import pytest
 
+from lrfcal.cluster import dask_client
 from lrfcal.decisions import sitemap
 from lrfcal.decisions.sitemap import availability_map, synthetic_sites
 
@@ -24,12 +25,7 @@ SITES = synthetic_sites(20, 60, seed=11)
 
 @pytest.fixture(scope="module")
 def client():
-    with (
-        distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
-        ) as cluster,
-        distributed.Client(cluster) as c,
-    ):
+    with dask_client(workers=2, needed_by="the cluster tests") as c:
         yield c
 
 

@@ -32,32 +32,6 @@ REF_A = DATA / "ref_a_kruapech_visibility.csv"
 TINY = {"chains": 2, "warmup": 60, "draws": 60, "progress": False}
 
 
-class CompileCounter:
-    """Counts XLA backend compilations while active."""
-
-    EVENT = "/jax/core/compile/backend_compile_duration"
-
-    def __init__(self):
-        self.n, self.active = 0, False
-        jax.monitoring.register_event_duration_secs_listener(self._listen)
-
-    def _listen(self, event, duration, **kw):
-        if self.active and event == self.EVENT:
-            self.n += 1
-
-    def __enter__(self):
-        self.n, self.active = 0, True
-        return self
-
-    def __exit__(self, *exc):
-        self.active = False
-
-
-@pytest.fixture(scope="module")
-def compiles():
-    return CompileCounter()
-
-
 @pytest.fixture(scope="module")
 def ref():
     return lrfcal.load_scene(SCENE), lrfcal.load_priors(PRIORS)
@@ -208,17 +182,11 @@ def test_noise_scaled_units_get_their_own_noise_scaling_in_a_batch():
 
 def test_a_dask_cluster_gives_the_in_process_numbers(ref):
     """The same batches on a 2-worker LocalCluster: the same numbers as in-process."""
-    distributed = pytest.importorskip("distributed")
+    pytest.importorskip("distributed")
     scene, priors = ref
     units = {f"u{n}": unit_rows(n) for n in (27, 30, 31, 20)}
     here = calibrate_many(scene, units, priors, seed=3, batch_size=2, **TINY)
-    with (
-        distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        there = calibrate_many(scene, units, priors, seed=3, batch_size=2, client=client, **TINY)
+    there = calibrate_many(scene, units, priors, seed=3, batch_size=2, workers=2, **TINY)
     assert list(there) == list(units)
     for u in units:
         for v in ("C", "log_identified", "sigma_obs"):

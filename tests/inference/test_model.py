@@ -34,33 +34,6 @@ REF_A = DATA / "ref_a_kruapech_visibility.csv"
 TINY = {"chains": 2, "warmup": 60, "draws": 60, "progress": False}
 
 
-class CompileCounter:
-    """Counts XLA backend compilations while active."""
-
-    EVENT = "/jax/core/compile/backend_compile_duration"
-
-    def __init__(self):
-        self.n = 0
-        self.active = False
-        jax.monitoring.register_event_duration_secs_listener(self._listen)
-
-    def _listen(self, event, duration, **kw):
-        if self.active and event == self.EVENT:
-            self.n += 1
-
-    def __enter__(self):
-        self.n, self.active = 0, True
-        return self
-
-    def __exit__(self, *exc):
-        self.active = False
-
-
-@pytest.fixture(scope="module")
-def compiles():
-    return CompileCounter()
-
-
 @pytest.fixture(scope="module")
 def ref():
     return lrfcal.load_scene(SCENE), load_observations(REF_A), lrfcal.load_priors(PRIORS)

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import sys
 
-from lrfcal.cli.common import NO_PROGRESS, int_at_least, progress_on, seed_arg, setup_jax
+from lrfcal.cli.common import (
+    NO_PROGRESS,
+    add_cluster_options,
+    cluster_where,
+    int_at_least,
+    progress_on,
+    seed_arg,
+    setup_jax,
+)
 from lrfcal.counts import DEFAULT_NEWTON_STEPS
 from lrfcal.errors import UserError
 
@@ -35,8 +43,6 @@ def run(args) -> int:
     if args.by is None and (args.workers is not None or args.scheduler is not None):
         used = "--workers" if args.workers is not None else "--scheduler"
         raise UserError(f"{used}: only with --by (a fleet of units)")
-    if args.workers is not None and args.scheduler is not None:
-        raise UserError("--workers and --scheduler: give one (a local cluster or a running one)")
     setup_jax(devices=(chains or DEFAULT_CHAINS) if args.sampler == "nuts" else 1)
     if args.by is not None:
         return run_fleet(args)
@@ -55,23 +61,7 @@ def run(args) -> int:
         f"likelihood {args.likelihood}",
         file=sys.stderr,
     )
-    kw = {"walkers": args.walkers} if args.sampler == "emcee" else {}
-    dt = calibrate(
-        scene,
-        obs,
-        priors,
-        sampler=args.sampler,
-        likelihood=args.likelihood,
-        robust=args.robust,
-        chains=chains,
-        draws=args.draws,
-        warmup=args.warmup,
-        seed=args.seed,
-        progress=progress_on(args),
-        newton_steps=DEFAULT_NEWTON_STEPS if args.newton_steps is None else args.newton_steps,
-        pointwise_draws=args.pointwise_draws,
-        **kw,
-    )
+    dt = calibrate(scene, obs, priors, progress=progress_on(args), **_sampler_options(args))
     write_posterior(dt, args.out)
     print(format_report(dt))
     print(f"\nwrote {args.out}")
@@ -84,6 +74,7 @@ def run(args) -> int:
 
 
 def _sampler_options(args) -> dict:
+    """The sampler keywords of ``lrfcal.calibrate`` / ``calibrate_many`` from the flags."""
     kw = {"walkers": args.walkers} if args.sampler == "emcee" else {}
     return dict(
         sampler=args.sampler,
@@ -99,29 +90,10 @@ def _sampler_options(args) -> dict:
     )
 
 
-def _client(args, stack):
-    """A dask client for --scheduler or --workers (None: in this process)."""
-    if args.scheduler is None and args.workers is None:
-        return None
-    from lrfcal.inference.fleet import distributed
-
-    dd = distributed()
-    if args.scheduler is not None:
-        try:
-            return stack.enter_context(dd.Client(args.scheduler, timeout="30s"))
-        except (OSError, TimeoutError, ValueError) as e:
-            raise UserError(f"--scheduler {args.scheduler}: cannot connect ({e})") from None
-    cluster = stack.enter_context(
-        dd.LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
-    )
-    return stack.enter_context(dd.Client(cluster))
-
-
 def run_fleet(args) -> int:
     """``calibrate --by COLUMN``: one posterior per unit in the --out folder, and the
     fleet summary table; exit 1 when a unit did not calibrate (or, with --strict, failed
     the gate)."""
-    import contextlib
     from pathlib import Path
 
     import lrfcal
@@ -143,20 +115,19 @@ def run_fleet(args) -> int:
                 f"to {out / name}; give them labels that differ in letters, digits, - _ or ."
             )
         files[name] = unit
-    with contextlib.ExitStack() as stack:
-        client = _client(args, stack)
-        where = "in this process" if client is None else f"on {client.scheduler.address}"
-        print(f"calibrating {scene.name} on {args.data} by {args.by} {where}", file=sys.stderr)
-        results = calibrate_many(
-            scene,
-            units,
-            priors,
-            client=client,
-            by=args.by,
-            batch_size=args.batch_size,
-            progress=progress_on(args),
-            **_sampler_options(args),
-        )
+    where = cluster_where(args)
+    print(f"calibrating {scene.name} on {args.data} by {args.by} {where}", file=sys.stderr)
+    results = calibrate_many(
+        scene,
+        units,
+        priors,
+        client=args.scheduler,
+        workers=args.workers,
+        by=args.by,
+        batch_size=args.batch_size,
+        progress=progress_on(args),
+        **_sampler_options(args),
+    )
     rows = fleet_summary(results)
     for unit, res in results.items():
         if not isinstance(res, Exception):
@@ -245,18 +216,7 @@ def add_parser(sub) -> None:
         default=8,
         help="with --by: units run side by side in one compiled program",
     )
-    p.add_argument(
-        "--workers",
-        type=int_at_least(1),
-        default=None,
-        help="with --by: start a dask LocalCluster of N workers (lrfcal[distributed])",
-    )
-    p.add_argument(
-        "--scheduler",
-        default=None,
-        metavar="ADDRESS",
-        help="with --by: run the batches on a running dask scheduler (tcp://host:8786)",
-    )
+    add_cluster_options(p, "with --by: run the batches")
     p.add_argument(
         "--out",
         required=True,

@@ -172,6 +172,35 @@ def int_at_least(lo: int):
     return conv
 
 
+def add_cluster_options(p, what: str) -> None:
+    """``--scheduler ADDRESS`` or ``--workers N`` (one of them; neither: in this
+    process), the dask options of the commands that spread work
+    (:func:`lrfcal.cluster.dask_client`); ``what`` starts their help."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help=f"{what} on a running dask.distributed scheduler, e.g. tcp://host:8786 "
+        "(lrfcal[distributed])",
+    )
+    g.add_argument(
+        "--workers",
+        type=int_at_least(1),
+        metavar="N",
+        help=f"{what} on N local worker processes (lrfcal[distributed]); "
+        "neither option: in this process",
+    )
+
+
+def cluster_where(args) -> str:
+    """Where ``--scheduler`` / ``--workers`` send the work, for the start-up line."""
+    if args.scheduler is not None:
+        return f"on the scheduler {args.scheduler}"
+    if args.workers is not None:
+        return f"on {args.workers} local worker{'s' if args.workers != 1 else ''}"
+    return "in this process"
+
+
 def scene_with_atmosphere(args):
     import lrfcal
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from lrfcal.cli.common import (
     NO_PROGRESS,
+    add_cluster_options,
     check_gate,
     forecast_provenance,
     load_posterior_and_scene,
@@ -53,10 +54,6 @@ def run(args) -> int:
 
     from lrfcal.scene.fields import RANGE_UNITS
 
-    if args.scheduler and args.workers is not None:
-        raise UserError("--scheduler and --workers: give one (a running scheduler, or N local)")
-    if args.workers is not None and args.workers < 1:
-        raise UserError(f"--workers: must be >= 1, got {args.workers}")
     if args.chunk < 1:
         raise UserError(f"--chunk: must be >= 1, got {args.chunk}")
     levels = args.availability or list(DEFAULT_AVAILABILITY)
@@ -67,7 +64,7 @@ def run(args) -> int:
     setup_jax()
     from lrfcal.decisions.sitemap import availability_map, require_extras
 
-    require_extras(out, bool(args.scheduler) or args.workers is not None)  # before reading
+    require_extras(out, args.scheduler is not None or args.workers is not None)  # before reading
 
     ranges = ranges_km(args.ranges_km) if args.ranges_km is not None else None
     posterior, scene = load_posterior_and_scene(args)
@@ -144,18 +141,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-draws", type=int, default=4000, help="posterior draws used")
     p.add_argument("--seed", type=int, default=0, help="which draws (the same for every site)")
     p.add_argument("--chunk", type=int, default=64, help="sites per chunk (task, store region)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="a running dask.distributed scheduler, e.g. tcp://host:8786 (lrfcal[distributed])",
-    )
-    g.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="start N local worker processes (lrfcal[distributed]); neither: in this process",
-    )
+    add_cluster_options(p, "compute the chunks")
     p.add_argument(
         "--resume",
         action="store_true",

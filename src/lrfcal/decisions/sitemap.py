@@ -53,6 +53,7 @@ import numpy as np
 import xarray as xr
 
 from lrfcal._io import atomic_netcdf
+from lrfcal.cluster import EXTRA, dask_client, distributed_module
 from lrfcal.decisions.availability import availability, progress_bar
 from lrfcal.decisions.climatology import Climatology
 from lrfcal.errors import ClimatologyError, ForecastError, MissingExtraError, SceneError
@@ -88,7 +89,8 @@ _PER_SITE_ATTRS = (
     "range_at_availability_rel_error_max",
 )
 
-_EXTRA = "distributed"
+#: What the dask extra is for, in its missing-extra message.
+NEEDED_BY = "site maps on workers"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -360,59 +362,18 @@ def _compile_cache() -> tuple | None:
     return (folder, jax.config.jax_persistent_cache_min_compile_time_secs) if folder else None
 
 
-class _Closing:
-    """Close a client, then its cluster."""
-
-    def __init__(self, client, cluster) -> None:
-        self.client, self.cluster = client, cluster
-
-    def close(self) -> None:
-        self.client.close()
-        self.cluster.close()
-
-
 def require_extras(out: str | Path | None, distributed: bool) -> None:
     """MissingExtraError (naming ``lrfcal[distributed]``) unless the optional modules a
     map run needs are installed: zarr for a ``.zarr`` output, dask.distributed when
     ``distributed`` (a client, a scheduler address or local workers). Callers check it
     before any work (the CLI before it reads the posterior)."""
     if distributed:
-        _distributed()
+        distributed_module(NEEDED_BY)
     if out is not None and Path(out).suffix.lower() == ".zarr":
         try:
             import zarr  # noqa: F401
         except ImportError:
-            raise MissingExtraError(_EXTRA, ["zarr"], "site maps in .zarr stores") from None
-
-
-def _distributed():
-    """The ``distributed`` module, or MissingExtraError naming ``lrfcal[distributed]``."""
-    try:
-        import dask  # noqa: F401
-        import distributed
-    except ImportError as e:
-        raise MissingExtraError(_EXTRA, [e.name or "distributed"], "site maps on workers") from None
-    return distributed
-
-
-def _client_or_none(client, workers: int | None):
-    """(client, what to close at the end or None); ``workers``: a new LocalCluster of
-    that many processes."""
-    if client is None and workers is None:
-        return None, None
-    distributed = _distributed()
-    if client is not None:
-        if isinstance(client, str):  # an address: our own client, closed at the end
-            c = distributed.Client(client)
-            return c, c
-        return client, None
-    if not (isinstance(workers, int) and workers >= 1):
-        raise ForecastError(f"workers: expected an integer >= 1, got {workers!r}")
-    cluster = distributed.LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0"
-    )
-    c = distributed.Client(cluster)
-    return c, _Closing(c, cluster)
+            raise MissingExtraError(EXTRA, ["zarr"], "site maps in .zarr stores") from None
 
 
 def availability_map(
@@ -523,21 +484,19 @@ def availability_map(
         "source": sites.source,
         "cache": _compile_cache(),
     }
-    client, cluster = _client_or_none(client, workers)
     results: dict[int, xr.Dataset] = {}
-    bar = progress_bar(progress, len(chunks))
-    bar.update(len(chunks) - len(todo))
-    try:
-        for i, ds in _compute(sites, chunks, todo, kwargs, grid, options, client):
-            if store is not None:
-                store.write(i, ds)
-            else:
-                results[i] = ds
-            bar.update(1)
-    finally:
-        bar.close()
-        if cluster is not None:
-            cluster.close()
+    with dask_client(client, workers, needed_by=NEEDED_BY) as dc:
+        bar = progress_bar(progress, len(chunks))
+        bar.update(len(chunks) - len(todo))
+        try:
+            for i, ds in _compute(sites, chunks, todo, kwargs, grid, options, dc):
+                if store is not None:
+                    store.write(i, ds)
+                else:
+                    results[i] = ds
+                bar.update(1)
+        finally:
+            bar.close()
     if store is not None:
         return store.finish()
     body = xr.concat([results[i] for i in range(len(chunks))], dim="site")

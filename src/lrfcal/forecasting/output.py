@@ -16,6 +16,7 @@ from lrfcal._io import atomic_netcdf
 from lrfcal.errors import ForecastError, SceneError
 from lrfcal.physics.rmax import Status
 from lrfcal.scene.fields import RANGE_UNITS, field_units
+from lrfcal.scene.parameters import TEXT_NAMES
 from lrfcal.scene.scene import resolve_field
 
 __all__ = [
@@ -179,7 +180,7 @@ def format_forecast(ds: xr.Dataset) -> str:
         lines.append(
             "\nUncertainty budget of log R_max (first-order Sobol): "
             + ", ".join(
-                f"{k} {v:.2f}"
+                f"{TEXT_NAMES.get(str(k), k)} {v:.2f}"
                 for k, v in zip(ds.parameter.values, ds.budget_first_order.values, strict=True)
             )
         )

@@ -33,10 +33,10 @@ import numpy as np
 import xarray as xr
 
 from lrfcal._io import atomic_text
+from lrfcal.cluster import dask_client, distributed_module
 from lrfcal.counts import DEFAULT_NEWTON_STEPS
 from lrfcal.errors import (
     LrfcalError,
-    MissingExtraError,
     ObservationError,
     OptionError,
     SamplerError,
@@ -58,27 +58,17 @@ __all__ = [
     "write_fleet_summary",
     "SUMMARY_COLUMNS",
     "DEFAULT_BATCH",
-    "distributed",
 ]
 
 #: Units per batch: one vmapped NUTS program runs this many units side by side. A batch
 #: holds batch × chains × (warmup + draws) states in memory, and a dask cluster gets at
 #: least as many tasks as it has workers once a fleet has ``workers × batch`` units.
 DEFAULT_BATCH = 8
+#: What the dask extra is for, in its missing-extra message.
+NEEDED_BY = "fleet calibration on a dask cluster"
 #: The fleet summary's columns: C's median and 90 % equal-tailed interval (the interval
 #: of the calibration report), the gate verdict (``passed`` or ``failed: ...``).
 SUMMARY_COLUMNS = ("unit", "n_rows", "C_median", "C_q05", "C_q95", "gate", "error")
-
-
-def distributed():
-    """The ``distributed`` module (dask.distributed), or MissingExtraError."""
-    try:
-        import distributed as dd
-    except ImportError:
-        raise MissingExtraError(
-            "distributed", ["dask[distributed]"], "fleet calibration on a dask cluster"
-        ) from None
-    return dd
 
 
 def _units(observations_by_unit, by: str) -> dict[str, Observations | LrfcalError]:
@@ -178,6 +168,7 @@ def calibrate_many(
     priors=None,
     *,
     client=None,
+    workers: int | None = None,
     by: str = "unit",
     batch_size: int = DEFAULT_BATCH,
     progress: bool = True,
@@ -206,8 +197,11 @@ def calibrate_many(
             (:func:`~lrfcal.inference.observations.split_observations`). Either way a
             unit's own ``by`` column is no group of its fit (one label per unit).
         priors: as :func:`lrfcal.calibrate` takes them, shared by every unit.
-        client: a dask.distributed ``Client``: the batches run on its workers. None
-            (default): everything runs in this process.
+        client: a dask.distributed ``Client`` or a scheduler address
+            (``"tcp://host:8786"``): the batches run on its workers. None (default) and
+            no ``workers``: everything runs in this process.
+        workers: instead of ``client``, start a local cluster of that many worker
+            processes for this call (:func:`lrfcal.cluster.dask_client`).
         by: the group column that names the unit, when one table is given.
         batch_size: units per batch (:data:`DEFAULT_BATCH`).
         progress: a bar over the units on a terminal.
@@ -261,15 +255,16 @@ def calibrate_many(
         for group in by_spec.values()
         for i in range(0, len(group), batch_size)
     ]
-    bar = _bar(progress, len(units), len(results))
-    try:
-        for done in _run_batches(scene, batches, priors, opts, client):
-            results.update(done)
+    with dask_client(client, workers, needed_by=NEEDED_BY) as dc:
+        bar = _bar(progress, len(units), len(results))
+        try:
+            for done in _run_batches(scene, batches, priors, opts, dc):
+                results.update(done)
+                if bar is not None:
+                    bar.update(len(done))
+        finally:
             if bar is not None:
-                bar.update(len(done))
-    finally:
-        if bar is not None:
-            bar.close()
+                bar.close()
     return {unit: results[unit] for unit in units}
 
 
@@ -279,7 +274,7 @@ def _run_batches(scene, batches, priors, opts, client):
         for batch, width in batches:
             yield _fit_batch(scene, batch, width, priors, opts)
         return
-    dd = distributed()
+    dd = distributed_module(NEEDED_BY)
     futures = [
         client.submit(_fit_batch, scene, b, width, priors, opts, pure=False) for b, width in batches
     ]

@@ -28,6 +28,7 @@ __all__ = [
     "PHYSICAL_PARAMETERS",
     "RIDGE_PARAMETERS",
     "REPORTED_VARIABLES",
+    "TEXT_NAMES",
 ]
 
 #: Every parameter that can carry a prior, in reporting order.
@@ -39,3 +40,7 @@ PHYSICAL_PARAMETERS: tuple[str, ...] = PARAMETERS[:4]
 RIDGE_PARAMETERS: tuple[str, ...] = ("C", "rho", "cos_phi")
 #: Posterior variables summarised by the diagnostics and the report.
 REPORTED_VARIABLES: tuple[str, ...] = PARAMETERS + ("log_identified",)
+#: Names in text output that are not a parameter's own: the uncertainty budget's index of
+#: ln(C·ρ·cos φ) is that of the product C·ρ·cos φ (a one-to-one function of it), so it is
+#: shown as the product, in the mission names' spelling.
+TEXT_NAMES: dict[str, str] = {"log_identified": "C*rho*cos_phi"}
