@@ -1,12 +1,14 @@
-"""The ridge's noise scaling (``sample_ridge``): an exact change of coordinates of the
-same posterior, and NUTS without divergences on few rows, where the product and
-sigma_obs form a funnel.
+"""The ridge's noise scaling and shear (``sample_ridge``): exact changes of coordinates
+of the same posterior, and NUTS without divergences on few rows, where the product and
+sigma_obs form a funnel, and on trial rows with α free, where the rows pin κ − 2αR̄.
 
 The funnel: with 4 point rows, sigma_obs ranges over a factor ~17 (1 % to 99 % quantile)
 and the rows pin ln(C·ρ·cos φ) to a width proportional to it; at the MAP's sigma_obs
 the leapfrog stability bound ε·sqrt(λ_max) < 2 (λ_max of the mass-scaled Hessian) fails
 in the neck. Scaling the product coordinate by (σ/σ_ref)^g removes most of it.
 """
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +19,8 @@ from jax.flatten_util import ravel_pytree
 from numpyro import handlers
 
 import lrfcal
-from lrfcal.inference.model import NOISE_SCALE_OFF, build_problem, model
+from lrfcal.examples import load
+from lrfcal.inference.model import NOISE_SCALE_OFF, SHEAR_MARGIN, build_problem, model, sheared
 from lrfcal.inference.observations import load_observations
 from lrfcal.inference.priors import load_priors
 from lrfcal.inference.samplers.core import density
@@ -101,3 +104,89 @@ def test_no_divergences_on_reference_problem_a_over_ten_seeds(problem_a):
         int(run_nuts(problem_a, seed=s, progress=False).stats["diverging"].sum()) for s in range(10)
     ]
     assert counts == [0] * 10
+
+
+@pytest.fixture(scope="module")
+def problem_c_alpha_free():
+    """Reference problem (c)'s trial rows (2.9-3.3 km) under the scene's default priors:
+    α free, a scalar; the rows pin ln(C·ρ·cos φ) − 2αR̄ only."""
+    ex = load("ref_c")
+    return build_problem(ex.scene, ex.observations)
+
+
+def test_the_shear_applies_to_a_ridge_with_one_free_alpha(
+    problem_c_alpha_free, problem_a, few_rows
+):
+    """The shear needs the ridge and one scalar α: not α per condition (problem (a)),
+    not a fixed α (the bundled priors of (c), the few rows' stated visibilities)."""
+    ex = load("ref_c")
+    assert sheared(problem_c_alpha_free.spec) and "ridge_shear" in problem_c_alpha_free.data
+    for p in (problem_a, few_rows, build_problem(ex.scene, ex.observations, ex.priors)):
+        assert not sheared(p.spec) and "ridge_shear" not in p.data
+
+
+def _logit_interval(lo: float, hi: float, v: float) -> float:
+    """The inverse of t -> lo + (hi - lo)·sigmoid(t), written out (finite lo, hi)."""
+    u = (v - lo) / (hi - lo)
+    return float(np.log(u) - np.log1p(-u))
+
+
+def test_the_shear_is_the_same_posterior(problem_c_alpha_free):
+    """Identity: with shear (b, α_m, κ_m), the coordinate s gives the same parameters as
+    t0 = s + g(α) does unsheared, g(α) = T(κ_m + b(α − α_m)) − T(κ_m) with T the inverse
+    of the product's interval map, and the log density is the same (the map
+    (s, α) -> (t0, α) is triangular with unit diagonal: log-Jacobian 0). T is written out
+    here from the priors' supports, not taken from the model."""
+    p = problem_c_alpha_free
+    lo = sum(np.log(p.spec.prior[k].support[0]) for k in p.spec.ridge)
+    hi = sum(np.log(p.spec.prior[k].support[1]) for k in p.spec.ridge)
+    assert np.isfinite(lo) and np.isfinite(hi)
+    d = density(p.spec, p.data)
+    names = ("C", "rho", "cos_phi", "alpha_per_km", "log_identified")
+
+    def values(z, shear):
+        data = dict(p.data, ridge_shear=shear)
+        tr = handlers.trace(handlers.substitute(lambda: model(p.spec, data), z))
+        sites = tr.get_trace()
+        return {n: sites[n]["value"] for n in names}
+
+    values = jax.jit(values)
+    rng = np.random.default_rng(1)
+    b, alpha_m, kappa_m = 6.2, 0.15, -3.15
+    on = jnp.asarray([b, alpha_m, kappa_m])
+    off = jnp.zeros(3)
+    for alpha in (0.04, 0.1, 0.2, 0.3):  # the posterior's range of α (1 % to 99 %)
+        z = d.unravel(jnp.asarray(0.5 * rng.normal(size=d.x0.shape)))
+        z["alpha_per_km"] = jnp.asarray(np.log(alpha))  # a lognormal prior: α = exp(x_α)
+        x = ravel_pytree(z)[0]
+        line = float(np.clip(kappa_m + b * (alpha - alpha_m), lo, hi))
+        assert lo + SHEAR_MARGIN * (hi - lo) < line < hi - SHEAR_MARGIN * (hi - lo)
+        g = _logit_interval(lo, hi, line) - _logit_interval(lo, hi, kappa_m)
+        z_off = dict(z, ridge_t_log_product=z["ridge_t_log_product"] + g)
+        a = values({**z, "alpha_per_km": alpha}, on)  # substitute takes α itself
+        c = values({**z_off, "alpha_per_km": alpha}, off)
+        for n in names:
+            assert float(a[n]) == pytest.approx(float(c[n]), rel=1e-11), n
+        lp_on = float(d.logp(x, dict(p.data, ridge_shear=on)))
+        lp_off = float(d.logp(ravel_pytree(z_off)[0], dict(p.data, ridge_shear=off)))
+        assert lp_on == pytest.approx(lp_off, rel=1e-11)
+
+
+def test_the_shear_removes_the_divergences_of_trial_rows_with_alpha_free(problem_c_alpha_free):
+    """Reference problem (c) with α free: NUTS at its defaults (4 chains, 500 + 1000),
+    seeds 0-9, with the shear fitted at the MAP against the same runs in the unsheared
+    coordinates (the data without ``ridge_shear``). The peer is the unsheared sampler of
+    the same posterior, run here: the shear must remove at least nine in ten of its
+    divergent transitions (measured: 294 unsheared, 5 sheared, in 40 000 draws)."""
+    p = problem_c_alpha_free
+    plain = dataclasses.replace(p, data={k: v for k, v in p.data.items() if k != "ridge_shear"})
+
+    def count(problem):
+        return sum(
+            int(run_nuts(problem, seed=s, progress=False).stats["diverging"].sum())
+            for s in range(10)
+        )
+
+    unsheared, shear = count(plain), count(p)
+    assert unsheared >= 50  # the curved ridge is there to straighten
+    assert shear <= unsheared / 10

@@ -111,6 +111,9 @@ __all__ = [
     "RIDGE_ORDER_DRAWS",
     "NOISE_SCALE_OFF",
     "noise_scaled",
+    "SHEAR_OFF",
+    "SHEAR_PARAMETER",
+    "sheared",
     "model",
     "prior_model",
     "predict_rows",
@@ -170,6 +173,18 @@ def _interval(lo, hi, t):
     return val, ld
 
 
+def _interval_inverse(lo, hi, v):
+    """The t with ``_interval(lo, hi, t)[0] == v`` for v inside (lo, hi)."""
+    lo_f, hi_f = jnp.isfinite(lo), jnp.isfinite(hi)
+    safe_lo, safe_hi = jnp.where(lo_f, lo, 0.0), jnp.where(hi_f, hi, 1.0)
+    width = jnp.where(lo_f & hi_f, safe_hi - safe_lo, 1.0)
+    u = jnp.clip((v - safe_lo) / width, 1e-300, 1.0)
+    both = jnp.log(u) - jnp.log1p(-jnp.minimum(u, 1.0 - 1e-16))
+    lower = jnp.log(jnp.maximum(v - safe_lo, 1e-300))
+    upper = -jnp.log(jnp.maximum(safe_hi - v, 1e-300))
+    return jnp.where(lo_f & hi_f, both, jnp.where(lo_f, lower, jnp.where(hi_f, upper, v)))
+
+
 def _log_bound(x: float) -> float:
     """log of a support bound; a support open at 0 has log bound -inf (no draw is 0)."""
     return math.log(x) if x > 0 else -math.inf
@@ -180,7 +195,20 @@ def _log_bound(x: float) -> float:
 NOISE_SCALE_OFF = (0.0, 0.0, 0.0)
 
 
-def sample_ridge(spec: Spec, noise=None, sigma=None) -> dict:
+#: The identity shear of the product coordinate, ``(dκ/dα, α_MAP, κ_MAP)`` (see
+#: :func:`sample_ridge`): no shear.
+SHEAR_OFF = (0.0, 0.0, 0.0)
+#: The parameter whose value shears the product coordinate (:func:`sheared`).
+SHEAR_PARAMETER = "alpha_per_km"
+
+
+#: The shear's product never comes closer to the ends of its interval than this share
+#: of the interval's width (where α is so far from the MAP that the line κ_MAP +
+#: b·(α − α_MAP) would leave it).
+SHEAR_MARGIN = 1e-9
+
+
+def sample_ridge(spec: Spec, noise=None, sigma=None, shear=None, alpha=None) -> dict:
     """C·ρ·cos φ ridge coordinates (the default for NUTS, emcee and MAP).
 
     Sample t0 -> κ = log(Π x_i) within its feasible interval, then each component but the
@@ -199,6 +227,17 @@ def sample_ridge(spec: Spec, noise=None, sigma=None) -> dict:
     with c the MAP's t0, g = 1 and σ_ref the MAP's sigma_obs, s has the same width at
     every σ. The map (s, σ) -> (t0, σ) is a bijection for any (c, g, σ_ref), so the
     target is the same posterior; :data:`NOISE_SCALE_OFF` (the default) is t0 = s.
+
+    Shear: rows that span a narrow band of ranges around R̄ pin κ − 2αR̄ (the two-way
+    extinction at R̄), not κ: in (t0, log α) that ridge curves, since κ must follow
+    e^(log α). With ``shear = (b, α_m, κ_m)`` and the draw's ``alpha``, the sampled
+    coordinate s gives t0 = s + g(α), g(α) = T(κ_m + b·(α − α_m)) − T(κ_m), T the
+    inverse of the product's interval map (the line clipped to the interval, short of
+    its ends by :data:`SHEAR_MARGIN` of its width): with b = dκ/dα along the ridge at
+    the MAP (α_m, κ_m), the line κ_m + b·(α − α_m) is the ridge, so s is what the rows
+    pin and α moves along the ridge. The map (s, α) -> (t0, α) is triangular with unit
+    diagonal: a bijection of log-Jacobian 0 for any g, so the target is the same
+    posterior; :data:`SHEAR_OFF` (b = 0) is t0 = s.
     """
     import numpyro.distributions.constraints as C
 
@@ -213,6 +252,13 @@ def sample_ridge(spec: Spec, noise=None, sigma=None) -> dict:
         centre, power, log_ref = noise[0], noise[1], noise[2]
         log_scale = power * (jnp.log(sigma) - log_ref)
         t0 = centre + jnp.exp(log_scale) * t0
+    if shear is not None and alpha is not None:
+        b, alpha_m, kappa_m = shear[0], shear[1], shear[2]
+        lo, hi = sum(log_lo), sum(log_hi)
+        margin = SHEAR_MARGIN * jnp.where(jnp.isfinite(hi - lo), hi - lo, 1.0)
+        line = jnp.clip(kappa_m + b * (alpha - alpha_m), lo + margin, hi - margin)
+        g = _interval_inverse(lo, hi, line) - _interval_inverse(lo, hi, kappa_m)
+        t0 = t0 + jnp.where(b == 0.0, 0.0, g)
     kappa, logdet = _interval(sum(log_lo), sum(log_hi), t0)
     logdet = logdet + log_scale
     rem = kappa
@@ -247,11 +293,29 @@ def noise_scaled(spec: Spec) -> bool:
     return bool(spec.ridge) and spec.needs_sigma and set(spec.free) == set(spec.ridge)
 
 
-def sample_physical(spec: Spec, ridge: bool, noise=None, sigma=None) -> dict:
+def sheared(spec: Spec) -> bool:
+    """Whether the model takes a shear of the product coordinate by α
+    (``data["ridge_shear"]``, :func:`sample_ridge`): a ridge and one free scalar
+    extinction α. The rows then pin combinations κ − 2αR of the product and the
+    extinction at their ranges R; with one α the ridge they leave is one curve that a
+    shear straightens (measured on reference problem (c) with default priors, α free:
+    294 divergent transitions in 10 × 4000 draws unsheared). With α per group, each
+    group's rows pin their own combination and no one shear straightens them all."""
+    return (
+        bool(spec.ridge) and SHEAR_PARAMETER in spec.free and spec.labels(SHEAR_PARAMETER) is None
+    )
+
+
+def sample_physical(spec: Spec, ridge: bool, noise=None, sigma=None, shear=None) -> dict:
     """Sample every free parameter: the ridge components through :func:`sample_ridge`
-    when ``ridge`` (and the spec has a ridge; ``noise``, ``sigma``: its noise scaling),
-    the others from their priors."""
-    draws = sample_ridge(spec, noise, sigma) if ridge and spec.ridge else {}
+    when ``ridge`` (and the spec has a ridge; ``noise``, ``sigma``: its noise scaling;
+    ``shear``: the slope b of its shear by α, which then is sampled first), the others
+    from their priors."""
+    draws, alpha = {}, None
+    if ridge and spec.ridge and shear is not None:
+        alpha = draws[SHEAR_PARAMETER] = sample_parameter(spec.prior[SHEAR_PARAMETER], None)
+    if ridge and spec.ridge:
+        draws |= sample_ridge(spec, noise, sigma, shear, alpha)
     for name in spec.free:
         if name not in draws:
             draws[name] = sample_parameter(spec.prior[name], spec.labels(name))
@@ -552,6 +616,8 @@ def build_problem(
     every = _padded_index(np.arange(obs.n), sum(spec.counts))
     if noise_scaled(spec):
         data["ridge_noise"] = jnp.asarray(NOISE_SCALE_OFF)
+    if sheared(spec):
+        data["ridge_shear"] = jnp.asarray(SHEAR_OFF)
     if obs.groups:
         data["row_codes"] = {c: jnp.asarray(codes[every]) for c, (codes, _l) in obs.groups.items()}
     ident = [f for f in spec.fields if f in IDENTIFYING_FIELDS]
@@ -761,12 +827,13 @@ def model(spec: Spec, data: dict, ridge: bool = True):
     sigma_obs, log_identified, and one observed site per row kind (``point_obs``,
     ``censored_obs``, ``trial_obs``) in a plate named after the kind, one value per row
     (:func:`row_distributions`). ``data["ridge_noise"]`` (when the spec has a ridge and
-    sigma_obs) is the noise scaling of :func:`sample_ridge`. ``ridge=False`` samples the
+    sigma_obs) is the noise scaling of :func:`sample_ridge`, ``data["ridge_shear"]``
+    (a ridge and one free α, :func:`sheared`) its shear. ``ridge=False`` samples the
     components from their priors directly (prior draws)."""
     noise, sigma = data.get("ridge_noise"), None
     if spec.needs_sigma and noise is not None:  # the noise scaling needs sigma_obs first
         sigma = numpyro.sample("sigma_obs", spec.prior["sigma_obs"].distribution())
-    draws = sample_physical(spec, ridge, noise, sigma)
+    draws = sample_physical(spec, ridge, noise, sigma, data.get("ridge_shear"))
     numpyro.deterministic("log_identified", log_identified(spec, data, draws))
     if spec.needs_sigma:
         if sigma is None:

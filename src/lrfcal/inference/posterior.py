@@ -234,8 +234,9 @@ def _attrs(problem: Problem, res, seed: int, idx) -> dict:
     }
     if m is not None:
         info = {"converged": bool(m["converged"]), "steps": int(m["steps"])}
-        if "laplace_positive_definite" in m:
-            info["laplace_positive_definite"] = m["laplace_positive_definite"]
+        for key in ("laplace_positive_definite", "noise_power", "shear_dkappa_dalpha"):
+            if key in m:  # the Laplace check; the ridge coordinates fitted at the MAP
+                info[key] = m[key]
         attrs["map_start"] = json.dumps(info)
     if res.settings["sampler"] == "emcee":
         attrs["emcee_ess"] = json.dumps([float(x) for x in res.extra["ess_autocorr"]])

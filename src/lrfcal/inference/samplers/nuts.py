@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import sys
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +21,7 @@ from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh, PartitionSpec
 
 from lrfcal.errors import SamplerError
-from lrfcal.inference.model import Problem, Spec, model
+from lrfcal.inference.model import SHEAR_PARAMETER, Problem, Spec, model
 from lrfcal.inference.samplers.core import (
     MAP_MAX_STEPS,
     SEGMENTS,
@@ -190,17 +191,18 @@ def run_nuts_batch(
             {"x_map": np.asarray(x_map[u]), "converged": bool(ok[u]), "steps": int(steps[u])}
             for u in range(n_units)
         ]
-        if "ridge_noise" in data:  # each converged unit's own noise scaling, as run_nuts
+        fitted = [k for k in ("ridge_noise", "ridge_shear") if k in data]
+        if fitted:  # each converged unit's own coordinates, as run_nuts
             starts = []
             for u in range(n_units):
                 if maps[u]["converged"]:
-                    units[u], start = _noise_scaled(spec, d, units[u], x_map[u])
-                    maps[u]["noise_power"] = float(units[u]["ridge_noise"][1])
+                    units[u], start, info = _reparameterised(spec, d, units[u], x_map[u])
+                    maps[u].update(info)
                     starts.append(start)
                 else:
                     starts.append(x_init[u])
             x_init = jnp.stack(starts)
-            data = dict(data, ridge_noise=jnp.stack([u["ridge_noise"] for u in units]))
+            data = dict(data, **{k: jnp.stack([u[k] for u in units]) for k in fitted})
     keys = jax.random.split(jax.random.PRNGKey(seed), chains)
     x_inits = jnp.broadcast_to(x_init[:, None], (n_units, chains) + d.x0.shape)
     states = init(keys, x_inits, data)
@@ -286,9 +288,8 @@ def run_nuts(
         map_info = find_map(spec, data)
         if map_info["converged"]:
             x_init = jnp.asarray(map_info["x_map"])
-            data, x_init = _noise_scaled(spec, d, data, x_init)
-            if "ridge_noise" in data:
-                map_info["noise_power"] = float(data["ridge_noise"][1])
+            data, x_init, info = _reparameterised(spec, d, data, x_init)
+            map_info.update(info)
     total = warmup + draws
     init, segment = _nuts_program(
         spec,
@@ -375,6 +376,75 @@ def _noise_scaled(spec: Spec, d, data: dict, x_map):
     t0 = centre + np.exp(p0 * (log_sigma - log_ref)) * float(x_map[i_t])
     data = dict(data, ridge_noise=jnp.asarray([t0, power, log_sigma]))
     return data, x_map.at[i_t].set(0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _ridge_slope(spec: Spec):
+    """(x, data, i, j) -> (dx_i/dx_j along the ridge of the log density at x, dα/dx_j,
+    dκ/dx_i): the slope -H_ij/H_ii of the maximum over coordinate ``i`` (the
+    product's) as coordinate ``j`` (α's) moves, with H the Hessian of the log density
+    in (x_i, x_j), and the derivatives of the constrained α and κ = ln(C·ρ·cos φ)
+    along them (compiled once per spec)."""
+    dens = compiled_density(spec)
+
+    def slope(x, data, i, j):
+        def logp(u):
+            return dens.logp(x.at[i].set(u[0]).at[j].set(u[1]), data)
+
+        h = jax.hessian(logp)(jnp.stack([x[i], x[j]]))
+
+        def alpha(xj):
+            return dens.constrain_v(x.at[j].set(xj)[None], data)[SHEAR_PARAMETER][0]
+
+        def kappa(xi):
+            cons = dens.constrain_v(x.at[i].set(xi)[None], data)
+            return sum(jnp.log(cons[k][0]) for k in spec.ridge)
+
+        return -h[0, 1] / h[0, 0], jax.grad(alpha)(x[j]), jax.grad(kappa)(x[i])
+
+    return jax.jit(slope)
+
+
+def _sheared(spec: Spec, d, data: dict, x_map):
+    """The data with the ridge's shear by α set at the MAP point ``x_map``, and
+    ``x_map`` in the sheared coordinates: the same point and the same posterior
+    (:func:`lrfcal.inference.model.sample_ridge`).
+
+    The slope b = dκ/dα of the ridge at the MAP: the product coordinate t0 that
+    maximises the log density as α moves has dt0/dα = -H_tα/(H_tt · dα/dx_α), from the
+    Hessian H in the flat coordinates (x_α: α's unconstrained coordinate), and b is
+    that times dκ/dt0. Along the line κ_MAP + b·(α − α_MAP) the rows' combination
+    κ − 2αR̄ stays put to first order, so the sheared coordinate is what the rows pin
+    and α moves along the ridge. Unchanged without a shear
+    (:func:`lrfcal.inference.model.sheared`); b = 0 (no shear) where the slope is not
+    finite. At the MAP the shear is 0, so the start point keeps its coordinates."""
+    if "ridge_shear" not in data:
+        return data, x_map
+    i_t = _flat_index(d, x_map, "ridge_t_log_product")
+    i_a = _flat_index(d, x_map, SHEAR_PARAMETER)
+    slope, dalpha, dkappa = (float(v) for v in _ridge_slope(spec)(x_map, data, i_t, i_a))
+    b = slope * dkappa / dalpha if dalpha != 0 else 0.0
+    b = b if np.isfinite(b) else 0.0
+    cons = d.constrain_v(x_map[None], data)
+    alpha = float(cons[SHEAR_PARAMETER][0])
+    kappa = float(np.log(np.prod([float(cons[k][0]) for k in spec.ridge])))
+    data = dict(data, ridge_shear=jnp.asarray([b, alpha, kappa], x_map.dtype))
+    return data, x_map
+
+
+def _reparameterised(spec: Spec, d, data: dict, x_map) -> tuple[dict, Any, dict]:
+    """The data with every MAP-fitted change of coordinates of the ridge set (the noise
+    scaling, :func:`_noise_scaled`; the shear, :func:`_sheared`), ``x_map`` in those
+    coordinates, and what was fitted (``noise_power``, ``shear``) for the run's
+    record. The same for a lone run and for every unit of a batch."""
+    data, x = _noise_scaled(spec, d, data, x_map)
+    data, x = _sheared(spec, d, data, x)
+    info = {}
+    if "ridge_noise" in data:
+        info["noise_power"] = float(data["ridge_noise"][1])
+    if "ridge_shear" in data:
+        info["shear_dkappa_dalpha"] = float(data["ridge_shear"][0])
+    return data, x, info
 
 
 def _run_segments(segment, states, data, n_seg, chains, seg_len, progress, total) -> list:
