@@ -180,6 +180,31 @@ def test_noise_scaled_units_get_their_own_noise_scaling_in_a_batch():
         np.testing.assert_allclose(res.extra["map"]["noise_power"], alone, rtol=1e-6)
 
 
+def test_sheared_units_get_their_own_shear_in_a_batch():
+    """Units of trial rows with α free (reference problem (c)'s rows and a copy with other
+    counts, the scene's default priors) take the ridge's shear by α, fitted at each
+    unit's own MAP point: in a batch the same slope dκ/dα as in a run of their own
+    (draws not compared, as for the noise scaling above)."""
+    from lrfcal.examples import load
+    from lrfcal.inference.model import sheared
+
+    ex = load("ref_c")
+    table = pd.read_csv(ex.paths["data"], comment="#")
+    other = table.assign(detections=np.maximum(table["detections"] - 2, 0))
+    problems = [
+        build_problem(ex.scene, load_observations(df), pad_rows=True) for df in (table, other)
+    ]
+    assert sheared(problems[0].spec) and problems[0].spec == problems[1].spec
+    kw = {"chains": 2, "warmup": 20, "draws": 20, "seed": 1}
+    batch = run_nuts_batch(problems, **kw)
+    for problem, res in zip(problems, batch, strict=True):
+        alone = run_nuts(problem, **kw).extra["map"]["shear_dkappa_dalpha"]
+        # ln G falls by 2R per unit of α at range R, so the rows (2.9-3.3 km) pin
+        # κ − 2αR̄ and dκ/dα ≤ 2·3.3 km (the priors' curvature in κ only lowers it)
+        assert 0 < alone <= 2 * table["range_m"].max() / 1e3
+        np.testing.assert_allclose(res.extra["map"]["shear_dkappa_dalpha"], alone, rtol=1e-6)
+
+
 def test_a_dask_cluster_gives_the_in_process_numbers(ref):
     """The same batches on a 2-worker LocalCluster: the same numbers as in-process."""
     pytest.importorskip("distributed")
