@@ -8,6 +8,7 @@ import json
 
 import arviz as az
 import numpy as np
+import pytest
 
 from lrfcal.inference.diagnostics import format_report, identifiability
 
@@ -84,3 +85,25 @@ def test_one_chain_gate_says_rhat_was_not_checked():
         warnings.simplefilter("error")
         g = gate(dt)
     assert not g["passed"] and any("2 or more chains" in f for f in g["failures"]), g
+
+
+def test_gate_numbers_are_arviz_numbers(ref_posterior):
+    """The gate computes R-hat, bulk/tail ESS and E-BFMI on stacked arrays; the peer is
+    arviz's own dataset interface (``arviz_stats.rhat``/``ess``/``bfmi`` on the tree),
+    which must give the same extremes to round-off."""
+    import arviz_stats as az
+
+    from lrfcal.inference.diagnostics import _vars, gate
+
+    checks = gate(ref_posterior)["checks"]
+    post = ref_posterior["posterior"].to_dataset()
+    names = _vars(ref_posterior)
+    assert "log_identified" in names and len(names) >= 4
+    rhat = az.rhat(post[names])
+    assert checks["rhat_max"] == pytest.approx(max(float(rhat[v].max()) for v in names), 1e-12)
+    for method in ("bulk", "tail"):
+        ess = az.ess(post[names], method=method)
+        got = checks[f"ess_{method}_min"]
+        assert got == pytest.approx(min(float(ess[v].min()) for v in names), rel=1e-12)
+    bf = np.asarray(az.bfmi(ref_posterior)["energy"])
+    assert checks["ebfmi_min"] == pytest.approx(float(bf.min()), rel=1e-12)

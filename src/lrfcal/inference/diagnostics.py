@@ -13,6 +13,8 @@ import json
 
 import arviz_stats as az
 import numpy as np
+from arviz_stats.base import array_stats
+from arviz_stats.validate import validate_ci_prob
 
 from lrfcal.scene.parameters import REPORTED_VARIABLES, RIDGE_PARAMETERS
 
@@ -47,6 +49,18 @@ def _nanmax(x) -> float:
     x = np.asarray(x, float)
     x = x[~np.isnan(x)]
     return float(x.max()) if x.size else float("nan")
+
+
+def _per_variable(post, names: list[str], stat, **kw) -> dict[str, np.ndarray]:
+    """``stat`` (an arviz-stats array function: rhat, ess) of every entry of every
+    variable in one call on the stacked (chain, draw, entry) array: the numbers
+    ``az.rhat`` / ``az.ess`` give through xarray, without one xarray object per
+    variable. Returns {variable: its entries' values}."""
+    arrays = [np.asarray(post[v].values, float) for v in names]
+    flat = [a.reshape(a.shape[0], a.shape[1], -1) for a in arrays]
+    sizes = [f.shape[2] for f in flat]
+    out = np.asarray(stat(np.concatenate(flat, axis=2), chain_axis=0, draw_axis=1, **kw))
+    return dict(zip(names, np.split(out, np.cumsum(sizes)[:-1]), strict=True))
 
 
 def _nanmin(x) -> float:
@@ -96,15 +110,15 @@ def gate(dt) -> dict:
     if sampler == "map":
         return _map_gate(dt, post)
     names = _vars(dt)
-    rhat = az.rhat(post[names])
-    rmax = max(_nanmax(rhat[v].values) for v in names)
+    rhat = _per_variable(post, names, array_stats.rhat)
+    rmax = max(_nanmax(rhat[v]) for v in names)
     checks["rhat_max"] = rmax
     # emcee's walkers are not independent chains: R-hat across them is only indicative,
     # and the autocorrelation ESS below is the honest check.
     if sampler != "emcee" and nchain < 2:
         failures.append("R-hat needs 2 or more chains (ran 1): convergence not checked")
     elif sampler != "emcee" and not rmax <= RHAT_MAX:
-        worst = max(names, key=lambda v: _nanmax(rhat[v].values))
+        worst = max(names, key=lambda v: _nanmax(rhat[v]))
         failures.append(f"R-hat {rmax:.3f} > {RHAT_MAX} (worst: {worst}): chains disagree")
     need = ESS_PER_CHAIN * (nchain if sampler != "emcee" else 4)
     if sampler == "emcee":
@@ -114,11 +128,12 @@ def gate(dt) -> dict:
         if not emin >= need:
             failures.append(f"autocorrelation ESS {emin:.0f} < {need}: run longer")
     for method in ("bulk", "tail"):
-        ess = az.ess(post[names], method=method)
-        emin = min(_nanmin(ess[v].values) for v in names)
+        prob = {"prob": validate_ci_prob(None)} if method == "tail" else {}  # as az.ess
+        ess = _per_variable(post, names, array_stats.ess, method=method, **prob)
+        emin = min(_nanmin(ess[v]) for v in names)
         checks[f"ess_{method}_min"] = emin
         if sampler != "emcee" and not emin >= need:
-            worst = min(names, key=lambda v: _nanmin(ess[v].values))
+            worst = min(names, key=lambda v: _nanmin(ess[v]))
             failures.append(
                 f"{method} ESS {emin:.0f} < {need} ({ESS_PER_CHAIN} per chain; "
                 f"worst: {worst}): too few effective draws"
@@ -132,9 +147,8 @@ def gate(dt) -> dict:
                 f"{ndiv} divergent transitions: the posterior geometry defeats the "
                 "step size (raise target_accept or reparameterise)"
             )
-        bf = np.atleast_1d(
-            np.asarray(az.bfmi(dt)["energy"] if hasattr(az.bfmi(dt), "keys") else az.bfmi(dt))
-        )
+        energy = np.asarray(ss["energy"].values, float)  # (chain, draw)
+        bf = np.atleast_1d(np.asarray(array_stats.bfmi(energy, chain_axis=0, draw_axis=1)))
         checks["ebfmi_min"] = float(np.min(bf))
         if not np.min(bf) >= EBFMI_MIN:
             failures.append(
