@@ -289,6 +289,8 @@ def test_cli_forecast_netcdf_and_default_ranges(posterior_path, tmp_path, poster
         (["--extinction-per-km", "-0.1"], "--extinction-per-km"),
         (["--extinction-per-km", "x"], "--extinction-per-km"),
         (["--visibility-km", "0"], "--visibility-km"),
+        (["--visibility-km", "nan"], "--visibility-km: must be finite, got 'nan'"),
+        (["--extinction-per-km", "0.1", "0.1"], "--extinction-per-km: value 0.1 given twice"),
         (["--ranges-km", "6:0.5:0.5"], "--ranges-km"),
         (["--ranges-km", "0.5:6:0"], "--ranges-km"),
         (["--ranges-km", "0.5:six:0.5"], "--ranges-km"),

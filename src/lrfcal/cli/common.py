@@ -281,14 +281,13 @@ def forecast_provenance(posterior, scene, posterior_path) -> dict:
 
 
 def float_list(flag: str, values, positive: bool = False) -> list[float]:
+    """The finite, distinct values >= 0 (> 0 with ``positive``) of a list flag; a
+    UserError naming the flag and the value otherwise."""
+    from lrfcal.inference.observations import parse_float
+
     out = []
     for text in values:
-        try:
-            v = float(text)
-        except ValueError:
-            raise UserError(f"{flag}: not a number: {text!r}") from None
-        if not math.isfinite(v):
-            raise UserError(f"{flag}: must be finite, got {text}")
+        v = parse_float(text, flag, UserError)
         if positive and not v > 0:
             raise UserError(f"{flag}: must be positive, got {text}")
         if not v >= 0:
