@@ -447,17 +447,24 @@ def _resolve_priors(scene: Scene, obs: Observations, priors) -> dict[str, Prior]
 
 
 @functools.lru_cache(maxsize=64)
-def _prior_log_sd(pr: Prior) -> float:
-    key = jax.random.PRNGKey(0)
-    x = np.asarray(pr.distribution().sample(key, (RIDGE_ORDER_DRAWS,)))
-    return float(np.std(np.log(x)))
+def _prior_log_sds(priors: tuple[Prior, ...]) -> tuple[float, ...]:
+    """The sd of log x over :data:`RIDGE_ORDER_DRAWS` draws (key 0) of each prior, the
+    draws of all of them from one compiled program (drawn op by op, each operation of
+    the samplers would compile on its own)."""
+
+    def draws(key):
+        return [pr.distribution().sample(key, (RIDGE_ORDER_DRAWS,)) for pr in priors]
+
+    xs = jax.jit(draws)(jax.random.PRNGKey(0))
+    return tuple(float(np.std(np.log(np.asarray(x)))) for x in xs)
 
 
 def _ridge_order(priors: dict[str, Prior]) -> tuple[str, ...]:
     ridge = [k for k in RIDGE_PARAMETERS if k in priors and priors[k].per is None]
     if len(ridge) < 2:
         return ()
-    return tuple(sorted(ridge, key=lambda k: _prior_log_sd(priors[k])))
+    sds = dict(zip(ridge, _prior_log_sds(tuple(priors[k] for k in ridge)), strict=True))
+    return tuple(sorted(ridge, key=sds.__getitem__))
 
 
 def _block_data(scene: Scene, obs: Observations, spec: Spec, kind: int, idx) -> dict:

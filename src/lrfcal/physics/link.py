@@ -18,7 +18,6 @@ import jax.numpy as jnp
 
 from lrfcal.physics.atmosphere import extinction_per_m
 from lrfcal.physics.orientation import log_effective_reflectance
-from lrfcal.physics.receiver import log_collection_constant, log_threshold
 
 if TYPE_CHECKING:
     from lrfcal.scene.scene import Scene
@@ -36,17 +35,19 @@ __all__ = [
 
 
 def log_range_independent_gain(scene: Scene):
-    """log of C·η_tx·η_rx·ρ_eff·D²/c·[f_solid], every factor that does not depend on R."""
-    p, cfg = scene.params, scene.config
+    """log of C·η_tx·η_rx·ρ_eff·D²/c·[f_solid], every factor that does not depend on R
+    (D²/c from ``scene.radiometry``, f_solid from ``scene.solid_fraction``)."""
+    p = scene.params
     out = (
         jnp.log(p["C"])
         + jnp.log(p["eta_tx"])
         + jnp.log(p["eta_rx"])
         + log_effective_reflectance(scene)
-        + log_collection_constant(scene)
+        + scene.radiometry.log_collection()
     )
-    if cfg.solid_fraction:
-        out = out + jnp.log(p["solid_fraction"])
+    solid = scene.solid_fraction
+    if solid is not None:
+        out = out + solid.log_factor()
     return out
 
 
@@ -95,8 +96,9 @@ def received_signal(scene: Scene, range_m):
 
 
 def log_required_gain(scene: Scene):
-    """log(S_th/S_tx): the gain at which the return just reaches the threshold."""
-    return log_threshold(scene) - jnp.log(scene.params["tx_signal"])
+    """log(S_th/S_tx): the gain at which the return just reaches the threshold
+    (``scene.threshold``, :mod:`lrfcal.physics.receiver`)."""
+    return scene.threshold.log_value() - jnp.log(scene.params["tx_signal"])
 
 
 def signal_to_noise(scene: Scene, range_m):

@@ -250,13 +250,7 @@ def _signal_fields(scene: Scene) -> str:
         tx = "transmitter.peak_power_W"
     else:
         tx = "transmitter.pulse_energy_J"
-    unit = "power_W" if cfg.signal == "power" else "energy_J"
-    th = {
-        "min_signal": f"receiver.min_detectable_{unit}",
-        "nei": "receiver.nei_photons",
-        "nep": "receiver.nep_W",
-    }.get(cfg.threshold, "the receiver threshold")
-    return f"{tx} / {th}"
+    return f"{tx} / {scene.threshold.file_key}"
 
 
 def check_finite_root(scene: Scene) -> None:

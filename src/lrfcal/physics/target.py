@@ -48,6 +48,8 @@ __all__ = [
     "EllipseTarget",
     "RectangleTarget",
     "target_component",
+    "SolidFraction",
+    "solid_fraction_component",
     "rectangle_half_sides",
     "projected_area",
     "inscribed_radius",
@@ -227,6 +229,24 @@ def target_component(params, config) -> Target:
     if shape == "rectangle":
         return RectangleTarget(a, b)
     return EllipseTarget(a, b, config.ellipse_method, config.ellipse_nodes)
+
+
+class SolidFraction(eqx.Module):
+    """The solid share f_solid [1] of a perforated target (trees, a net; PHYSICS.md §2):
+    the return scales by it at every range."""
+
+    value: Any
+
+    def log_factor(self):
+        """log f_solid."""
+        return jnp.log(self.value)
+
+
+def solid_fraction_component(params, config) -> SolidFraction | None:
+    """The target's ``solid_fraction``, or None where it is whole."""
+    if not config.solid_fraction:
+        return None
+    return SolidFraction(params["solid_fraction"])
 
 
 def rectangle_half_sides(scene):

@@ -159,14 +159,15 @@ def _instrument(scene: Scene, rm: float) -> dict:
         mrad = to_file("transmitter.divergence_half_angle_mrad", float(prm["divergence_rad"]))
         out["divergence_half_angle_mrad"] = float(mrad)
         out["beam_expander"] = float(cfg.beam_expander)
-    if cfg.receiver_currents and rm > 0 and np.isfinite(rm):
+    detector = scene.photodetector
+    if detector is not None and rm > 0 and np.isfinite(rm):
         from lrfcal.physics import receiver as rcv
 
         s_rx = received_signal(scene, rm)
         out["signal_current_nA"] = nano_amps(rcv.signal_photocurrent_A(scene, s_rx))
-        if cfg.background:
+        if scene.background is not None:
             out["background_current_nA"] = nano_amps(rcv.background_photocurrent_A(scene))
-        if cfg.dark_current:
+        if detector.dark_current_A is not None:
             out["dark_current_nA"] = nano_amps(rcv.dark_current_A(scene))
         if "threshold_factor" in prm:
             out["snr_at_r_max"] = float(signal_to_noise(scene, rm))

@@ -37,7 +37,22 @@ from lrfcal.physics.atmosphere import (
 from lrfcal.physics.beam import FlatTopBeam, GaussianBeam, beam_component
 from lrfcal.physics.fading import GammaFading, LognormalFading, fading_component
 from lrfcal.physics.orientation import SpecularHighlight, specular_component
-from lrfcal.physics.target import Target, target_component
+from lrfcal.physics.receiver import (
+    Photodetector,
+    Radiometry,
+    SolarBackground,
+    Threshold,
+    background_component,
+    photodetector_component,
+    radiometry_component,
+    threshold_component,
+)
+from lrfcal.physics.target import (
+    SolidFraction,
+    Target,
+    solid_fraction_component,
+    target_component,
+)
 from lrfcal.scene import fields as schema
 from lrfcal.scene.check import bounds_error, check_limit
 from lrfcal.scene.fields import FIELDS, LIMITS, PARAM_ALIASES, SHORT_NAMES
@@ -152,7 +167,8 @@ class Scene(eqx.Module):
         params: numeric fields in SI units, keyed by internal name (see
             :data:`lrfcal.scene.fields.SCHEMA`). Leaves may be arrays; physics broadcasts over them.
         config: the static structure (:class:`SceneConfig`).
-        beam, target, atmosphere, specular, refraction, fading: the effect
+        beam, target, atmosphere, specular, refraction, fading, solid_fraction,
+            radiometry, threshold, background, photodetector: the effect
             components the config names, as small equinox Modules (None where absent)
             built on access from ``params``. Never stored: the leaves, the jit cache key and
             :func:`lrfcal.scene.scene.with_params` stay those of ``params``.
@@ -203,6 +219,33 @@ class Scene(eqx.Module):
     def fading(self) -> LognormalFading | GammaFading | None:
         """The signal fading law (:mod:`lrfcal.physics.fading`); None if absent."""
         return fading_component(self.params, self.config)
+
+    @property
+    def solid_fraction(self) -> SolidFraction | None:
+        """The target's solid fraction (:mod:`lrfcal.physics.target`); None if whole."""
+        return solid_fraction_component(self.params, self.config)
+
+    @property
+    def radiometry(self) -> Radiometry:
+        """The receiver's collection factor Ω(R) (:mod:`lrfcal.physics.receiver`)."""
+        return radiometry_component(self.params, self.config)
+
+    @property
+    def threshold(self) -> Threshold:
+        """The detection threshold (minimum signal, NEI or NEP, with the background
+        where there is one; :mod:`lrfcal.physics.receiver`)."""
+        return threshold_component(self.params, self.config)
+
+    @property
+    def background(self) -> SolarBackground | None:
+        """The solar background (:mod:`lrfcal.physics.receiver`); None if absent."""
+        return background_component(self.params, self.config)
+
+    @property
+    def photodetector(self) -> Photodetector | None:
+        """The detector's responsivity and dark current; None without
+        ``receiver.responsivity_A_W``."""
+        return photodetector_component(self.params, self.config)
 
     def astype(self, dtype) -> Scene:
         """The same scene with every parameter cast to ``dtype`` (e.g. ``jnp.float32``)."""
