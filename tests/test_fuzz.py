@@ -271,7 +271,6 @@ MONOTONE = (
     ("semi_b_m", +1, 0.0),
     ("solid_fraction", +1, 0.0),
     ("specular_reflectance", +1, 0.01),
-    ("visibility_m", +1, 0.0),
     ("extinction_per_m", -1, 1e-5),
     ("divergence_rad", -1, 0.0),
     ("waist_m", -1, 1e-4),

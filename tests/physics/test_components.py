@@ -16,7 +16,7 @@ import pytest
 from reference import kind_spec
 
 import lrfcal
-from lrfcal.physics.atmosphere import ExtinctionAtmosphere
+from lrfcal.physics.atmosphere import Atmosphere
 from lrfcal.physics.beam import FlatTopBeam, GaussianBeam
 from lrfcal.physics.fading import GammaFading, LognormalFading
 from lrfcal.physics.link import log_gain
@@ -37,7 +37,8 @@ def test_components_follow_the_config(kind, beam):
     s = kind_spec(kind, beam).scene()
     assert type(s.target) is TARGETS[kind]
     assert type(s.beam) is (GaussianBeam if beam == "gaussian" else FlatTopBeam)
-    assert isinstance(s.atmosphere, ExtinctionAtmosphere)
+    assert isinstance(s.atmosphere, Atmosphere)
+    assert s.atmosphere.extinction_per_m is s.params["extinction_per_m"]
     assert s.specular is None and s.refraction is None and s.fading is None
     # the components are views of params: the Scene's leaves are the params' leaves
     assert len(jax.tree_util.tree_leaves(s)) == len(s.params)

@@ -159,7 +159,7 @@ def test_bundled_model_loads(path):
     text = s.source
     if "[atmosphere]" not in text:
         assert not any(e.startswith("atmosphere") for e in effects)
-        assert "extinction_per_m" not in s.params and "visibility_m" not in s.params
+        assert "extinction_per_m" not in s.params and s.atmosphere is None
     if "[target.specular]" not in text:
         assert "phong_highlight" not in effects and "specular_exponent" not in s.params
     if "[background]" not in text:
@@ -412,7 +412,8 @@ def test_other_unit_conversions(write):
     assert float(p["bandwidth_Hz"]) == pytest.approx(60e6, rel=1e-15)
     assert float(p["waist_m"]) == pytest.approx(5e-3, rel=1e-15)
     assert float(p["jitter_rad"]) == pytest.approx(1e-4, rel=1e-15)
-    assert float(p["visibility_m"]) == pytest.approx(1e4, rel=1e-15)
+    kruse = visibility_extinction_per_m(10.0, 1064e-9, "kruse")
+    assert float(p["extinction_per_m"]) == pytest.approx(float(kruse), rel=1e-14)
     assert "atmosphere:visibility(kruse)" in s.effects
     cond = load_scene(write({"atmosphere": {"condition": "Maritime Haze"}}))
     assert float(cond.params["extinction_per_m"]) == pytest.approx(0.074e-3, rel=1e-12)
@@ -562,31 +563,113 @@ def test_with_params_signal_unit_must_match(scene):
     assert float(ok.params["tx_signal"]) == 2e-3
 
 
-def test_with_params_alpha_adds_the_atmosphere(write):
+def visibility_extinction_per_m(v_km, wavelength_m, model):
+    """σ [1/m] of PHYSICS.md §"Visibility models", σ = (3.912/V)(λ/550 nm)^(-q) with
+    Kim's or Kruse's q(V), in numpy (independent of lrfcal.physics.atmosphere)."""
+    v = np.asarray(v_km, float)
+    if model == "kim":
+        q = np.select([v > 50, v > 6, v > 1, v > 0.5], [1.6, 1.3, 0.16 * v + 0.34, v - 0.5], 0.0)
+    else:
+        q = np.select([v > 50, v > 6], [1.6, 1.3], 0.585 * np.cbrt(v))
+    return (3.912 / v) * (wavelength_m / 550e-9) ** (-q) / 1000.0
+
+
+def test_with_params_refuses_an_atmosphere_on_a_vacuum_scene(write):
     vacuum = load_scene(write({"atmosphere": DELETE}))
     assert not any(e.startswith("atmosphere") for e in vacuum.effects)
-    assert "extinction_per_m" not in vacuum.params
-    hazy = with_params(vacuum, alpha_per_km=0.1)
-    assert "atmosphere:extinction" in hazy.effects
-    assert hazy.config.atmosphere == "extinction"
-    assert "atmosphere" not in "".join(vacuum.effects)  # the original is untouched
-    r = 3000.0
-    diff = float(log_gain(hazy, r) - log_gain(vacuum, r))
-    assert diff == pytest.approx(-2 * 0.1e-3 * r, rel=1e-12)
+    assert "extinction_per_m" not in vacuum.params and vacuum.atmosphere is None
+    for key in ("alpha_per_km", "extinction_per_km", "atmosphere.visibility_km"):
+        with pytest.raises(SceneError) as ei:
+            with_params(vacuum, **{key: 0.1})
+        assert_one_line_error(
+            ei.value, vacuum.config.source_path, "[atmosphere]", "extinction_per_km = 0"
+        )
 
 
-def test_with_params_extinction_replaces_visibility(write):
+VISIBILITIES_KM = (0.3, 0.7, 3.0, 10.0, 60.0)  # every branch of Kim's and Kruse's q
+
+
+@pytest.mark.parametrize("model", ["kim", "kruse"])
+def test_visibility_on_an_extinction_scene_is_the_visibility_scenes_value(write, model):
+    """A visibility set on an extinction scene gives the σ the same visibility gives when
+    the file states it; the PHYSICS.md formula (numpy) is the reference for both."""
+    wl = 1064e-9  # BASE's wavelength
+    ext_scene = load_scene(write())
+    want = visibility_extinction_per_m(VISIBILITIES_KM, wl, model)
+    for v, sigma in zip(VISIBILITIES_KM, want, strict=True):
+        vis_scene = load_scene(write({"atmosphere": {"visibility_km": v, "model": model}}))
+        assert "atmosphere:visibility" in "".join(vis_scene.effects)
+        np.testing.assert_allclose(vis_scene.params["extinction_per_m"], sigma, rtol=1e-14)
+        again = with_params(vis_scene, visibility_km=v)
+        assert float(again.params["extinction_per_m"]) == float(
+            vis_scene.params["extinction_per_m"]
+        )
+        if model == "kim":  # an extinction scene converts with the default model, Kim's
+            set_ = with_params(ext_scene, visibility_km=v)
+            assert set_.config == ext_scene.config
+            assert float(set_.params["extinction_per_m"]) == float(
+                vis_scene.params["extinction_per_m"]
+            )
+    # arrays broadcast and stay differentiable
+    arr = with_params(ext_scene, visibility_km=jnp.asarray(VISIBILITIES_KM))
+    if model == "kim":
+        np.testing.assert_allclose(arr.params["extinction_per_m"], want, rtol=1e-14)
+    g = jax.grad(lambda v: log_gain(with_params(ext_scene, visibility_km=v), 2000.0))(10.0)
+    # d log G/dV = -2R dσ/dV, dσ/dV = -σ/V at q = 1.3 (constant on 6-50 km)
+    sigma10 = visibility_extinction_per_m(10.0, wl, "kim")
+    assert float(g) == pytest.approx(-2 * 2000.0 * (-sigma10 / 10.0), rel=1e-12)
+
+
+def test_with_params_keeps_the_atmosphere_form(write):
+    """An extinction on a visibility scene, and a visibility on an extinction scene,
+    change σ only: the configuration (and its effects) stay those of the file."""
     s = load_scene(write({"atmosphere": {"visibility_km": 10}}))
-    assert "atmosphere:visibility(kim)" in s.effects
     new = with_params(s, alpha_per_km=0.2)
-    assert new.effects.count("atmosphere:extinction") == 1
-    assert "visibility_m" not in new.params
-    back = with_params(new, visibility_km=5.0)
-    assert "atmosphere:visibility(kim)" in back.effects and "extinction_per_m" not in back.params
+    assert new.config == s.config and set(new.params) == set(s.params)
+    assert float(new.params["extinction_per_m"]) == pytest.approx(2e-4, rel=1e-15)
+    back = with_params(new, visibility_km=10.0)
+    assert float(back.params["extinction_per_m"]) == float(s.params["extinction_per_m"])
+    # σ of a visibility scene was derived at the file's wavelength: a new wavelength
+    # needs the visibility with it (applied after it, at the new wavelength)
+    with pytest.raises(SceneError) as ei:
+        with_params(s, **{"transmitter.wavelength_nm": 1550.0})
+    assert_one_line_error(ei.value, "transmitter.wavelength_nm", "visibility_km")
+    both = with_params(s, visibility_km=10.0, **{"transmitter.wavelength_nm": 1550.0})
+    assert float(both.params["extinction_per_m"]) == pytest.approx(
+        float(visibility_extinction_per_m(10.0, 1550e-9, "kim")), rel=1e-14
+    )
     no_wl = load_scene(write({"transmitter.wavelength_nm": DELETE}))
     with pytest.raises(SceneError) as ei:
         with_params(no_wl, visibility_km=5.0)
     assert_one_line_error(ei.value, "transmitter.wavelength_nm")
+
+
+def _overridable_values():
+    """(dotted field, a value inside its bounds) for every field with_params sets."""
+    from lrfcal.scene import fields as schema
+
+    out = []
+    for key in schema.OVERRIDABLE:
+        b = schema.field(key).bounds
+        lo, hi = b.lo, b.hi
+        v = (lo + hi) / 2 if math.isfinite(hi) else (lo + 1.0 if math.isfinite(lo) else 1.0)
+        out.append((key, v))
+    return out
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=lambda p: p.stem)
+def test_with_params_never_changes_the_config(path):
+    """with_params changes values only: for every bundled scene and every field it can
+    set, the configuration and the set of parameter keys are those of the file."""
+    s = load_scene(path)
+    for key, v in _overridable_values():
+        try:
+            new = with_params(s, **{key: v})
+        except SceneError:  # a field this scene does not have (or a unit it does not use)
+            continue
+        assert new.config is s.config, key
+        assert set(new.params) == set(s.params), key
+        assert new.effects == s.effects, key
 
 
 # --------------------------------------------------------------------------------------

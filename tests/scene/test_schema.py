@@ -46,7 +46,7 @@ def _suffix(name: str) -> str | None:
 
 def test_every_factor_is_the_ratio_of_the_named_units():
     for f in schema.SCHEMA:
-        if f.kind != "number" or f.file_key == "target.incidence_deg":
+        if f.kind != "number" or f.factor is None:  # incidence_deg, visibility_km
             continue
         file_unit = _suffix(f.key)
         si_unit = _suffix(f.si_key) if f.si_key else None

@@ -24,10 +24,13 @@ def run(args) -> int:
             raise UserError(f"--{e}".replace("newton_steps", "newton-steps", 1)) from None
     setup_jax()
 
-    from lrfcal.report.range import format_range, range_data
+    from lrfcal.report.range import atmosphere_set, format_range, range_data
 
     scene = scene_with_atmosphere(args)
     data = range_data(scene, args.pd, newton_steps=args.newton_steps)
+    for flag in ("extinction_per_km", "visibility_km"):
+        if getattr(args, flag) is not None:
+            data = atmosphere_set(data, scene, flag, getattr(args, flag))
     if args.json:
         import json
 
@@ -44,12 +47,13 @@ def add_parser(sub) -> None:
     g.add_argument(
         "--extinction-per-km",
         type=positive("--extinction-per-km"),
-        help="replace the scene's atmospheric extinction [1/km]",
+        help="set the scene's atmospheric extinction [1/km] (the scene needs [atmosphere])",
     )
     g.add_argument(
         "--visibility-km",
         type=positive("--visibility-km"),
-        help="replace the scene's atmosphere by this visibility [km]",
+        help="set the scene's extinction from this visibility [km] (its visibility "
+        "model, else Kim's; the scene needs [atmosphere])",
     )
     p.add_argument("--pd", type=float, default=None, help="also R where P_d = p")
     p.add_argument(

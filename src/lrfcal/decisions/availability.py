@@ -95,6 +95,7 @@ from lrfcal.inference.posterior import as_posterior
 from lrfcal.physics.atmosphere import extinction_per_m
 from lrfcal.physics.detection import signal_ratio_at_probability
 from lrfcal.physics.link import log_gain, log_required_gain
+from lrfcal.scene.fields import fields_setting
 from lrfcal.scene.parameters import PHYSICAL_PARAMETERS, RIDGE_PARAMETERS
 from lrfcal.scene.scene import Scene, resolve_field, with_params
 
@@ -115,8 +116,9 @@ __all__ = [
 ]
 
 
-#: the climatology fields that only set the extinction σ
-ATMOSPHERE_FIELDS = frozenset({"atmosphere.extinction_per_km", "atmosphere.visibility_km"})
+#: the climatology fields that only set the extinction σ (those that set α in the scene
+#: schema)
+ATMOSPHERE_FIELDS = frozenset(fields_setting("alpha_per_km"))
 
 
 EXACT = "exact extinction CDF"
@@ -159,11 +161,11 @@ def extinction_cdf(clim: Climatology, scene: Scene, dtype):
     climatology of T conditions gives arrays of one shape (one compiled program for
     all the sites of :func:`lrfcal.decisions.sitemap.availability_map`)."""
     vals = {k: jnp.asarray(np.asarray(v, float), dtype) for k, v in clim.fields.items()}
-    sig = np.broadcast_to(
+    ext = np.broadcast_to(
         np.asarray(extinction_per_m(with_params(scene, **vals)), float), clim.weights.shape
     )
-    order = np.argsort(sig, kind="stable")
-    return sig[order], np.cumsum(clim.weights[order]), order
+    order = np.argsort(ext, kind="stable")
+    return ext[order], np.cumsum(clim.weights[order]), order
 
 
 def _level_conditions(clim: Climatology, cw, idx, levels):
@@ -202,13 +204,13 @@ def _level_ranges(scene, cond, sigma, *, p, newton_steps, has_sigma, noise):
 
 
 @jax.jit
-def _curve(scene, level, scale, ranges, sig_sorted, cw):
+def _curve(scene, level, scale, ranges, ext_sorted, cw):
     """A_s at the reported ``ranges`` (J, S) = W(σ*_s(R))."""
     clear = _clear(scene)
     r = true_range_m(clear, ranges[:, None] / scale)
     star = (log_gain(clear, r) - level) / (2.0 * r)
     star = jnp.where(level == -jnp.inf, jnp.inf, star)  # P_d >= p at any signal
-    k = jnp.searchsorted(sig_sorted, star, side="right")
+    k = jnp.searchsorted(ext_sorted, star, side="right")
     return jnp.where(k > 0, cw[jnp.maximum(k - 1, 0)], 0.0) / cw[-1]
 
 
@@ -219,7 +221,7 @@ def exact_blocks(plan, clim: Climatology, draw_chunk, kw: dict, ranges_m, levels
     ``kw``: p, newton_steps, has_sigma. The default grid: 200 log-spaced ranges from half
     the smallest to twice the largest R_s over every draw and condition."""
     dt = plan.knobs["dtype"]
-    sig_sorted, cw, idx = extinction_cdf(clim, plan.scene, dt)
+    ext_sorted, cw, idx = extinction_cdf(clim, plan.scene, dt)
     cond = {k: jnp.asarray(v, dt) for k, v in _level_conditions(clim, cw, idx, levels).items()}
     chunks = list(plan.chunks())
     parts = []
@@ -234,7 +236,7 @@ def exact_blocks(plan, clim: Climatology, draw_chunk, kw: dict, ranges_m, levels
     if ranges_m is None:
         ranges_m = np.geomspace(0.5 * r_all[-2:].min(), 2.0 * r_all[-2:].max(), 200)
     rj = jnp.asarray(ranges_m, dt)
-    sj, cj = jnp.asarray(sig_sorted, dt), jnp.asarray(cw, dt)
+    sj, cj = jnp.asarray(ext_sorted, dt), jnp.asarray(cw, dt)
     curves = []
     for (start, stop, _), (scene_s, *_, dev) in zip(chunks, parts, strict=True):
         curves.append(np.asarray(_curve(scene_s, dev[0], dev[1], rj, sj, cj))[:, : stop - start])

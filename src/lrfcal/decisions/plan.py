@@ -94,6 +94,8 @@ from lrfcal.inference.observation_model import (
 from lrfcal.inference.observations import KIND_POINT, KIND_TRIAL
 from lrfcal.inference.posterior import as_posterior
 from lrfcal.inference.priors import parse_priors
+from lrfcal.physics.atmosphere import extinction_per_m
+from lrfcal.scene.fields import to_file
 from lrfcal.scene.scene import Scene, with_params
 
 if TYPE_CHECKING:
@@ -315,18 +317,16 @@ def stated_alpha(scene: Scene, cands: Candidates) -> list[float | None]:
     """α [1/km] of each new condition of ``cands`` (None: drawn from the population):
     the scene with the stated visibility or extinction (:func:`lrfcal.scene.scene.with_params`,
     as ``lrfcal forecast --visibility-km`` sets it), its atmosphere's extinction."""
-    from lrfcal.physics.atmosphere import extinction_per_m
-
     out = []
     for new in cands.new_conditions:
         if new.field is None:
             out.append(None)
             continue
         try:
-            sigma = extinction_per_m(with_params(scene, **{new.field: new.value}))
+            ext = extinction_per_m(with_params(scene, **{new.field: new.value}))
         except SceneError as e:
             raise PlanError(f"{cands.obs.path}: {new.field}: {e}") from None
-        out.append(float(np.asarray(sigma)) * 1e3)
+        out.append(float(to_file("atmosphere.extinction_per_km", float(np.asarray(ext)))))
     return out
 
 

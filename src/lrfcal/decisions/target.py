@@ -61,7 +61,7 @@ from lrfcal.counts import MAX_PLAN_CANDIDATES
 from lrfcal.errors import ForecastError, PlanError, SceneError
 from lrfcal.forecasting.request import check_group
 from lrfcal.inference.observations import GROUP_COLUMNS, GroupLabels, Observations, parse_float
-from lrfcal.scene.fields import RANGE_UNITS
+from lrfcal.scene.fields import RANGE_UNITS, fields_setting
 from lrfcal.scene.scene import Scene, resolve_field, validate_override
 
 if TYPE_CHECKING:
@@ -72,8 +72,9 @@ __all__ = ["Target", "parse_target", "Candidates", "NewCondition", "load_candida
 
 KINDS = ("rmax", "r_pd", "eig")
 _OBSERVED = ("max_range", "range_lo", "range_hi", "detections")
-#: Scene fields that state a row's extinction (so its α is a known value).
-ATMOSPHERE_FIELDS = ("atmosphere.extinction_per_km", "atmosphere.visibility_km")
+#: Scene fields that state a row's extinction (so its α is a known value): those that
+#: set α in the scene schema.
+ATMOSPHERE_FIELDS = fields_setting("alpha_per_km")
 #: Words of a candidate's ``alpha`` column (which α its prediction used).
 ALPHA_SOURCES = {
     "calibrated": "the posterior draws of a calibrated condition",

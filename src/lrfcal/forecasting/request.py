@@ -178,15 +178,12 @@ def sweep_overrides(scene: Scene, overrides: dict):
 
 
 def overridden_params(keys) -> tuple[str, ...]:
-    """Calibrated parameters that overrides replace (their draws are not used): the
-    same field, an extinction/visibility for α, an incidence angle for cos φ."""
-    fields = {resolve_field(k) for k in keys}
-    out = [k for k in PHYSICAL_PARAMETERS if resolve_field(k) in fields]
-    if fields & {"atmosphere.extinction_per_km", "atmosphere.visibility_km"}:
-        out.append("alpha_per_km")
-    if "target.incidence_deg" in fields:
-        out.append("cos_phi")
-    return tuple(dict.fromkeys(out))
+    """Calibrated parameters that overrides replace (their draws are not used), in
+    :data:`PHYSICAL_PARAMETERS` order: each field's parameter in the scene schema
+    (:data:`lrfcal.scene.fields.PARAMETER_FIELDS`: an extinction or a visibility for α,
+    an incidence angle or cosine for cos φ, ...)."""
+    set_by = {schema.PARAMETER_FIELDS.get(resolve_field(k)) for k in keys}
+    return tuple(k for k in PHYSICAL_PARAMETERS if k in set_by)
 
 
 # ---------------------------------------------------------------------------- knobs

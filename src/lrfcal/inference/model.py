@@ -258,13 +258,16 @@ def sample_physical(spec: Spec, ridge: bool, noise=None, sigma=None) -> dict:
     return draws
 
 
-#: Per-row columns that set a factor of the identified product C·ρ·cos φ, and how each
-#: turns into the log of that factor (file units).
+def _log_factor(field: str):
+    """File value of ``field`` -> log of its SI value (the factor it sets)."""
+    return lambda v: jnp.log(schema.to_si(field, v, jnp))
+
+
+#: Per-row columns that set a factor of the identified product C·ρ·cos φ (the fields of
+#: the scene schema that set C, rho or cos_phi, :data:`lrfcal.scene.fields.
+#: PARAMETER_FIELDS`), and how each turns into the log of that factor (file units).
 IDENTIFYING_FIELDS = {
-    "calibration.operational_coefficient": jnp.log,
-    "target.reflectance": jnp.log,
-    "target.cos_incidence": jnp.log,
-    "target.incidence_deg": lambda deg: jnp.log(jnp.cos(jnp.deg2rad(deg))),
+    f: _log_factor(f) for f, name in schema.PARAMETER_FIELDS.items() if name in RIDGE_PARAMETERS
 }
 
 
@@ -290,14 +293,8 @@ def log_identified(spec: Spec, data: dict, draws: dict):
         parts[k] = jnp.log(draws[k]) if k in draws else jnp.log(scene.params[internal])
     if dim is None or dim != "obs":
         return parts["C"] + parts["rho"] + parts["cos_phi"]  # scalars, or all per `dim`
-    fixed = {
-        "calibration.operational_coefficient": "C",
-        "target.reflectance": "rho",
-        "target.cos_incidence": "cos_phi",
-        "target.incidence_deg": "cos_phi",
-    }
     for field, values in data.get("row_fields", {}).items():
-        parts[fixed[field]] = IDENTIFYING_FIELDS[field](values)
+        parts[schema.PARAMETER_FIELDS[field]] = IDENTIFYING_FIELDS[field](values)
     total = 0.0
     for k, part in parts.items():
         if k in draws and spec.labels(k) is not None:
@@ -405,15 +402,9 @@ class Problem:
 
 
 # ----------------------------------------------------------------------------- building
-#: Row columns that fix a parameter, so that parameter cannot also have a prior.
-_FIXES = {
-    "atmosphere.extinction_per_km": "alpha_per_km",
-    "atmosphere.visibility_km": "alpha_per_km",
-    "target.incidence_deg": "cos_phi",
-    "target.cos_incidence": "cos_phi",
-    "target.reflectance": "rho",
-    "calibration.operational_coefficient": "C",
-}
+#: Row columns that fix a parameter, so that parameter cannot also have a prior: the
+#: scene schema's table of which field sets which parameter.
+_FIXES = schema.PARAMETER_FIELDS
 
 
 def _resolve_priors(scene: Scene, obs: Observations, priors) -> dict[str, Prior]:
@@ -485,7 +476,8 @@ def _fill_row_field(scene: Scene, obs: Observations, field: str, idx) -> np.ndar
     if not missing.any():
         return vals
     internal = schema.field(field).si_key
-    if internal not in scene.params:
+    if internal not in scene.params or field == "atmosphere.visibility_km":
+        # a scene keeps its extinction, not the visibility it may have been given as
         row = int(idx[np.flatnonzero(missing)[0]]) + 2
         raise CalibrationError(
             f"{obs.path}: row {row}, column {obs_col(obs, field)!r}:"

@@ -382,14 +382,15 @@ def default_priors(scene, groups: Mapping[str, object] = ()) -> dict[str, Prior]
     * ``C ~ uniform(0.01, 1)``: K's C is a loss factor in (0, 1];
     * ``rho ~ truncnormal(ρ_scene, 0.05, 0.01, 1)``: reflectance is usually measured;
     * ``cos_phi ~ uniform(0.2, 1)``;
-    * ``alpha_per_km ~ lognormal(log α_scene, 1)`` (α_scene = 0.1 km⁻¹ without an
-      atmosphere), one per ``condition`` when the data have that column;
+    * ``alpha_per_km ~ lognormal(log α_scene, 1)`` (α_scene: the scene file's
+      ``extinction_per_km`` or condition; 0.1 km⁻¹ for a scene without an atmosphere or
+      with a visibility), one per ``condition`` when the data have that column;
     * ``sigma_obs ~ halfnormal(0.2)``: 20 % scatter in range.
     """
     p = scene.params
     rho0 = float(p["reflectance"])
     alpha0 = 0.1
-    if "extinction_per_m" in p:
+    if scene.config.atmosphere == "extinction":
         alpha0 = float(schema.to_file("atmosphere.extinction_per_km", float(p["extinction_per_m"])))
     alpha0 = max(alpha0, 1e-3)  # a floor [1/km] for the lognormal's log, not a unit factor
     out = {

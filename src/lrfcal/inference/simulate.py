@@ -169,9 +169,9 @@ def simulate(
     tr["log_identified"] = float(np.log(tr["C"] * tr["rho"] * tr["cos_phi"]))
     if alphas:
         tr["alpha_per_km"] = alphas
-    elif "extinction_per_m" in base.params:
-        alpha_m = float(base.params["extinction_per_m"])
-        tr["alpha_per_km"] = float(schema.to_file("atmosphere.extinction_per_km", alpha_m))
+    elif base.config.atmosphere == "extinction":  # the file's α (a visibility: none)
+        ext = float(base.params["extinction_per_m"])
+        tr["alpha_per_km"] = float(schema.to_file("atmosphere.extinction_per_km", ext))
     return rows, tr
 
 

@@ -4,9 +4,9 @@
 visibility model σ(λ) = (3.912/V)(λ/550 nm)^(-q) with Kim's or Kruse's q. Refraction
 (V(26)) biases the *reported* range by the ratio of true to assumed refractive index.
 
-The atmosphere a scene names is a component (:class:`ExtinctionAtmosphere`,
-:class:`VisibilityAtmosphere`, an :class:`equinox.Module` each); ``scene.atmosphere``
-is None without one, so nothing of it is traced.
+The atmosphere a scene names is one component, :class:`Atmosphere` (an
+:class:`equinox.Module` whose one leaf is σ [m^-1], however the file stated it);
+``scene.atmosphere`` is None without one, so nothing of it is traced.
 """
 
 from __future__ import annotations
@@ -63,51 +63,40 @@ def visibility_exponent(visibility_km, model: str):
     raise ValueError(f"unknown visibility model {model!r}")
 
 
-def extinction_from_visibility(visibility_m, wavelength_m, model: str):
-    """σ [m^-1] from meteorological visibility [m] at wavelength [m] (Kim/Kruse)."""
-    v_km = visibility_m * 1e-3
+def extinction_from_visibility(visibility_km, wavelength_m, model: str):
+    """σ [1/km] from meteorological visibility [km] at wavelength [m]: Kim's or Kruse's
+    σ = (3.912/V)(λ/550 nm)^(-q(V)), in the units the models are written in (V and σ
+    in km; q's breakpoints are in km). ``jnp`` throughout: it broadcasts and
+    differentiates through ``visibility_km``. A scene converts the result to SI once,
+    through its field table (:func:`lrfcal.scene.fields.visibility_to_si`)."""
+    v_km = jnp.asarray(visibility_km)
     q = visibility_exponent(v_km, model)
-    sigma_per_km = (3.912 / v_km) * (wavelength_m / 550e-9) ** (-q)
-    return sigma_per_km * 1e-3
+    return (3.912 / v_km) * (wavelength_m / 550e-9) ** (-q)
 
 
-class ExtinctionAtmosphere(eqx.Module):
-    """σ given directly (a value or a named Table 2 condition) [m^-1]."""
+class Atmosphere(eqx.Module):
+    """One-way extinction σ [m^-1] of the air between LRF and target.
 
-    sigma_per_m: Any
+    One form whatever the scene file gave: an extinction, a Voxtel Table 2 condition or
+    a visibility, each turned into σ when it is set (at load, and by
+    :func:`lrfcal.scene.scene.with_params`), so the component has one leaf and a
+    scene's structure does not depend on how its σ was stated.
+    """
 
-    def extinction_per_m(self):
-        """One-way extinction coefficient σ [m^-1]."""
-        return self.sigma_per_m
-
-
-class VisibilityAtmosphere(eqx.Module):
-    """σ(λ) from meteorological visibility [m] at wavelength [m], Kim's or Kruse's q."""
-
-    visibility_m: Any
-    wavelength_m: Any
-    model: str = eqx.field(static=True, default="kim")
-
-    def extinction_per_m(self):
-        """One-way extinction coefficient σ [m^-1] (:func:`extinction_from_visibility`)."""
-        return extinction_from_visibility(self.visibility_m, self.wavelength_m, self.model)
+    extinction_per_m: Any
 
 
-def atmosphere_component(params, config) -> ExtinctionAtmosphere | VisibilityAtmosphere | None:
-    """The atmosphere a scene names, from its params (SI units); None if it has none."""
-    if config.atmosphere == "extinction":
-        return ExtinctionAtmosphere(params["extinction_per_m"])
-    if config.atmosphere == "visibility":
-        return VisibilityAtmosphere(
-            params["visibility_m"], params["wavelength_m"], config.visibility_model
-        )
-    return None
+def atmosphere_component(params, config) -> Atmosphere | None:
+    """The scene's atmosphere from its params (SI units); None if it has none."""
+    if config.atmosphere is None:
+        return None
+    return Atmosphere(params["extinction_per_m"])
 
 
 def extinction_per_m(scene):
     """The scene's one-way extinction coefficient σ [m^-1]; None if no atmosphere."""
     atm = scene.atmosphere
-    return None if atm is None else atm.extinction_per_m()
+    return None if atm is None else atm.extinction_per_m
 
 
 class Refraction(eqx.Module):

@@ -26,7 +26,7 @@ from lrfcal.physics.rmax import (
 from lrfcal.scene.fields import to_file
 from lrfcal.scene.scene import Scene
 
-__all__ = ["range_data", "range_report", "format_range", "nano_amps"]
+__all__ = ["range_data", "range_report", "format_range", "nano_amps", "atmosphere_set"]
 
 
 def nano_amps(current_A) -> float:
@@ -106,6 +106,13 @@ def range_data(scene: Scene, pd: float | None = None, *, newton_steps: int | Non
     data["r_at_pd"] = None if pd is None else _at_probability(scene, pd, r, steps)
     data["instrument"] = _instrument(scene, rm)
     return data
+
+
+def atmosphere_set(data: dict, scene: Scene, key: str, value: float) -> dict:
+    """``data`` with ``atmosphere_set``: the extinction or visibility the caller set
+    (``key``, ``value`` in file units) and the extinction [1/km] it gave the scene."""
+    ext = to_file("atmosphere.extinction_per_km", float(scene.params["extinction_per_m"]))
+    return data | {"atmosphere_set": {key: float(value), "extinction_per_km": float(ext)}}
 
 
 def _at_probability(scene: Scene, pd: float, r_max, steps: int) -> dict:
@@ -201,6 +208,10 @@ def format_range(d: dict) -> str:
     refr = d["refraction"]
     note = "; true range" if refr else ""
     lines = [f"scene {d['scene']}: effects {', '.join(d['effects'])}"]
+    if d.get("atmosphere_set"):
+        (key, v), ext = next(iter(d["atmosphere_set"].items())), d["atmosphere_set"]
+        per_km = ext["extinction_per_km"]
+        lines.append(f"  atmosphere set   {key} = {v:g}: extinction {per_km:.4g} /km")
     lines.append(f"  R_max            {rm:10.1f} m   ({d['status_message']}{note})")
     if refr:
         lines += _refraction_lines(refr)

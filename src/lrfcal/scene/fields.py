@@ -27,7 +27,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from lrfcal.physics.atmosphere import VISIBILITY_MODELS
+from lrfcal.physics.atmosphere import VISIBILITY_MODELS, extinction_from_visibility
 from lrfcal.physics.refractive_index import REFRACTIVE_INDEX_KINDS, REFRACTIVE_INDEX_MODELS
 
 __all__ = [
@@ -36,7 +36,10 @@ __all__ = [
     "Field",
     "SCHEMA",
     "FIELDS",
+    "OVERRIDABLE",
     "PARAM_ALIASES",
+    "PARAMETER_FIELDS",
+    "fields_setting",
     "SHORT_NAMES",
     "LIMITS",
     "RANGE_UNITS",
@@ -47,6 +50,8 @@ __all__ = [
     "support",
     "to_si",
     "to_file",
+    "visibility_to_si",
+    "VISIBILITY_MODEL_DEFAULT",
     "factor",
     "json_schema",
     "JSON_SCHEMA_DIALECT",
@@ -97,7 +102,8 @@ class Field:
         si_key: key of :attr:`lrfcal.scene.scene.Scene.params` it fills (SI units), or None
             for a structural key (a choice, a flag, a node count, a static number).
         factor: file value times ``factor`` is the SI value; None for a conversion that
-            is not a factor (``incidence_deg`` -> ``cos_phi``).
+            is not a factor (``incidence_deg`` -> ``cos_phi``; ``visibility_km`` ->
+            ``extinction_per_m`` through the visibility model, :func:`visibility_to_si`).
         bounds: allowed file values (numbers and integers), or None.
         default: the value when the key is absent (None: no default).
         doc: unit and meaning, one line.
@@ -105,6 +111,9 @@ class Field:
             ``pair`` (two numbers).
         choices: allowed strings for a ``choice``.
         aliases: mission names (DESIGN.md, Priors) that mean this field.
+        sets: the calibrated parameter (mission name, :data:`lrfcal.scene.parameters.
+            PARAMETERS`) the field sets, also where it is not that parameter's alias
+            (``visibility_km`` sets ``alpha_per_km``); None for any other field.
         limit: ``(value, text)``: the float64 limit in file units, or None.
         in_file: False for names accepted only by ``with_params`` and overrides.
     """
@@ -118,6 +127,7 @@ class Field:
     kind: str = "number"
     choices: tuple[str, ...] = ()
     aliases: tuple[str, ...] = ()
+    sets: str | None = None
     limit: tuple[float, str] | None = None
     in_file: bool = True
 
@@ -130,6 +140,11 @@ class Field:
     def key(self) -> str:
         """The key inside its table."""
         return self.file_key.rpartition(".")[2]
+
+    @property
+    def parameter(self) -> str | None:
+        """The calibrated parameter this field sets (its alias, or ``sets``), or None."""
+        return self.sets or (self.aliases[0] if self.aliases else None)
 
     @property
     def overridable(self) -> bool:
@@ -245,7 +260,7 @@ SCHEMA: tuple[Field, ...] = (
     _N("target.reflectance", "reflectance", 1.0, _FRAC, "diffuse reflectance ρ [1]",
        aliases=("rho",)),
     _N("target.incidence_deg", "cos_phi", None, Bounds(0.0, 90.0, hi_open=True),
-       "incidence angle φ [deg]"),
+       "incidence angle φ [deg]", sets="cos_phi"),
     _N("target.cos_incidence", "cos_phi", 1.0, _EFF, "incidence cosine cos φ [1]",
        aliases=("cos_phi",)),
     _C("target.incidence", ("composite",), None, "composite: mean cosine 2/π"),
@@ -260,7 +275,8 @@ SCHEMA: tuple[Field, ...] = (
     # --- atmosphere ------------------------------------------------------------------
     _N("atmosphere.extinction_per_km", "extinction_per_m", _MM, _NNEG,
        "extinction coefficient α [1/km]", aliases=("alpha_per_km",)),
-    _N("atmosphere.visibility_km", "visibility_m", 1e3, _POS, "visibility [km]"),
+    _N("atmosphere.visibility_km", "extinction_per_m", None, _POS, "visibility [km]",
+       sets="alpha_per_km"),
     _C("atmosphere.model", VISIBILITY_MODELS, "kim", "visibility model"),
     _O("atmosphere.condition", "str", "Voxtel Table 2 condition name"),
     _N("atmosphere.refractive_index", "refractive_index", 1.0, _IDX, "index of air n [1]"),
@@ -306,12 +322,29 @@ FIELDS: dict[str, tuple[str, float]] = {
     f.file_key: (f.si_key, f.factor) for f in SCHEMA if f.overridable and f.factor is not None
 }
 
+#: Every file key ``with_params`` and observation columns may set: the factor fields of
+#: :data:`FIELDS` and the converted ones (``incidence_deg``, ``visibility_km``).
+OVERRIDABLE: tuple[str, ...] = tuple(f.file_key for f in SCHEMA if f.overridable)
+
 #: Mission parameter names -> dotted file names (DESIGN.md, Priors).
 PARAM_ALIASES: dict[str, str] = {a: f.file_key for f in SCHEMA for a in f.aliases}
 
+#: Which fields set which calibrated parameter: dotted file key -> mission name, for
+#: every field that sets one (an observation column of it fixes the parameter, a
+#: forecast override replaces its draws). The one table of it; the others derive.
+PARAMETER_FIELDS: dict[str, str] = {
+    f.file_key: f.parameter for f in SCHEMA if f.overridable and f.parameter
+}
+
+
+def fields_setting(name: str) -> tuple[str, ...]:
+    """The dotted file keys that set the calibrated parameter ``name`` (mission name),
+    in schema order: ``alpha_per_km`` -> extinction_per_km, visibility_km."""
+    return tuple(k for k, v in PARAMETER_FIELDS.items() if v == name)
+
 
 def _short_names() -> dict[str, str]:
-    keys = [*FIELDS, "target.incidence_deg"]
+    keys = list(OVERRIDABLE)
     last = [k.rsplit(".", 1)[-1] for k in keys]
     return {s: k for s, k in zip(last, keys, strict=True) if last.count(s) == 1}
 
@@ -356,14 +389,28 @@ def support(name: str) -> tuple[float, float]:
     return b.lo, b.hi
 
 
+_VISIBILITY = "atmosphere.visibility_km"
+
+#: The visibility model of a scene whose file names none (an extinction or a condition
+#: scene given a visibility by ``with_params``): the schema's default.
+VISIBILITY_MODEL_DEFAULT: str = _BY_KEY["atmosphere.model"].default
+
+
+def _not_a_factor(key: str) -> ValueError:
+    return ValueError(f"{key} needs the wavelength and the visibility model: use visibility_to_si")
+
+
 def to_si(key: str, value, xp=jnp):
     """File value of ``key`` -> SI value.
 
     ``xp`` is the array module of the non-linear conversions (``jnp``, ``np``, or
     ``math`` for a Python float); a factor conversion is one multiplication, skipped
-    for a factor of 1 (nothing is added to a traced graph).
+    for a factor of 1 (nothing is added to a traced graph). A visibility needs the
+    scene's wavelength and model: :func:`visibility_to_si`.
     """
     f = _BY_KEY[key]
+    if key == _VISIBILITY:
+        raise _not_a_factor(key)
     if f.factor is None:  # target.incidence_deg -> cos_phi
         return xp.cos(xp.radians(value))
     return value * f.factor if f.factor != 1.0 else value
@@ -371,11 +418,22 @@ def to_si(key: str, value, xp=jnp):
 
 def to_file(key: str, value, xp=jnp):
     """SI value -> file value of ``key`` (the inverse of :func:`to_si`; ``xp``: ``jnp``
-    or ``np``)."""
+    or ``np``). A visibility is not recovered from an extinction (ValueError)."""
     f = _BY_KEY[key]
+    if key == _VISIBILITY:
+        raise _not_a_factor(key)
     if f.factor is None:
         return xp.degrees(xp.arccos(value))
     return value / f.factor if f.factor != 1.0 else value
+
+
+def visibility_to_si(visibility_km, wavelength_m, model: str):
+    """``atmosphere.visibility_km`` (file units) -> ``extinction_per_m`` [m^-1]: the
+    visibility model's σ [1/km] (:func:`lrfcal.physics.atmosphere.
+    extinction_from_visibility`, jnp: it broadcasts and differentiates), converted as
+    ``atmosphere.extinction_per_km`` is."""
+    per_km = extinction_from_visibility(visibility_km, wavelength_m, model)
+    return to_si("atmosphere.extinction_per_km", per_km)
 
 
 #: The JSON Schema dialect of :func:`json_schema`.

@@ -388,7 +388,8 @@ def _incidence(ck: Checker, tg: Mapping, p: dict, cfg: dict[str, Any]) -> None:
 
 def parse_atmosphere(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) -> None:
     """``[atmosphere]`` (optional: vacuum without it): exactly one of an extinction, a
-    visibility (with its model) or a Voxtel condition, then refraction (:func:`_refraction`)."""
+    visibility (with its model) or a Voxtel condition, each turned into the one SI
+    extinction ``extinction_per_m`` here, then refraction (:func:`_refraction`)."""
     cfg.update(atmosphere=None, visibility_model=None, condition=None)
     cfg.update(
         refraction=False,
@@ -406,13 +407,16 @@ def parse_atmosphere(ck: Checker, doc: Mapping, p: dict, cfg: dict[str, Any]) ->
         p["extinction_per_m"] = ck.si(at, _AT, a_key, required=True)
     elif a_key == "visibility_km":
         cfg["atmosphere"] = "visibility"
-        p["visibility_m"] = ck.si(at, _AT, a_key, required=True)
+        visibility_km = ck.num(at, _AT, a_key, required=True)
         cfg["visibility_model"] = ck.choice(at, _AT, "model")
         if "wavelength_m" not in p:
             ck.fail(
                 "transmitter.wavelength_nm",
                 "missing required key (visibility models are wavelength dependent)",
             )
+        p["extinction_per_m"] = schema.visibility_to_si(
+            visibility_km, p["wavelength_m"], cfg["visibility_model"]
+        )
     else:
         cfg["atmosphere"] = "extinction"
         if not isinstance(at["condition"], str):

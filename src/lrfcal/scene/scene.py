@@ -28,9 +28,8 @@ import numpy as np
 
 from lrfcal.errors import SceneError
 from lrfcal.physics.atmosphere import (
-    ExtinctionAtmosphere,
+    Atmosphere,
     Refraction,
-    VisibilityAtmosphere,
     atmosphere_component,
     refraction_component,
 )
@@ -40,7 +39,7 @@ from lrfcal.physics.orientation import SpecularHighlight, specular_component
 from lrfcal.physics.target import Target, target_component
 from lrfcal.scene import fields as schema
 from lrfcal.scene.check import bounds_error, check_limit
-from lrfcal.scene.fields import FIELDS, LIMITS, PARAM_ALIASES, SHORT_NAMES
+from lrfcal.scene.fields import LIMITS, OVERRIDABLE, PARAM_ALIASES, SHORT_NAMES
 
 __all__ = [
     "Scene",
@@ -79,8 +78,8 @@ class SceneConfig:
     tilt_shrinks_target: bool = True
     specular: bool = False
     solid_fraction: bool = False
-    atmosphere: str | None = None  # None | "extinction" | "visibility"
-    visibility_model: str | None = None  # kim | kruse
+    atmosphere: str | None = None  # None | how the file gave σ: "extinction" | "visibility"
+    visibility_model: str | None = None  # kim | kruse (the file's; None: the schema default)
     condition: str | None = None  # Voxtel Table 2 name, when given so
     refraction: bool = False
     refractive_index_model: str | None = None  # None (a constant) | ciddor | edlen
@@ -185,8 +184,9 @@ class Scene(eqx.Module):
         return target_component(self.params, self.config)
 
     @property
-    def atmosphere(self) -> ExtinctionAtmosphere | VisibilityAtmosphere | None:
-        """The atmosphere component (:mod:`lrfcal.physics.atmosphere`); None if absent."""
+    def atmosphere(self) -> Atmosphere | None:
+        """The atmosphere component (:mod:`lrfcal.physics.atmosphere`, one leaf σ
+        whatever form the file gave it in); None if absent."""
         return atmosphere_component(self.params, self.config)
 
     @property
@@ -222,7 +222,7 @@ def resolve_field(key: str) -> str:
     """Map a mission name, dotted file name or short name to a dotted file name."""
     if key in PARAM_ALIASES:
         return PARAM_ALIASES[key]
-    if key in FIELDS or key == "target.incidence_deg":
+    if key in OVERRIDABLE:
         return key
     if key in SHORT_NAMES:
         return SHORT_NAMES[key]
@@ -233,20 +233,31 @@ def resolve_field(key: str) -> str:
 
 
 def with_params(scene: Scene, **values) -> Scene:
-    """Return a new Scene with some numeric fields replaced.
+    """Return a new Scene with some numeric fields replaced: the values change, the
+    structure (``scene.config``, the set of ``params`` keys) does not.
 
     Keys are mission names (``C``, ``rho``, ``alpha_per_km``, ``cos_phi``), dotted file
     names in file units (``"transmitter.divergence_half_angle_mrad"``,
     ``"target.incidence_deg"``) or unambiguous short names (``extinction_per_km``,
     ``visibility_km``). Values may be JAX arrays; every physics function broadcasts over
-    them and differentiates through them. Setting an extinction or a visibility on a
-    scene without ``[atmosphere]`` adds the atmosphere effect (a structural change, so
-    jitted callers retrace once).
+    them and differentiates through them.
+
+    A scene's atmosphere holds one number, the extinction σ (``extinction_per_m``):
+    an extinction sets it through its unit factor, a visibility through the scene's
+    visibility model (the file's ``model``, else Kim's) at the scene's wavelength
+    (:func:`lrfcal.scene.fields.visibility_to_si`), whichever form the file gave. A
+    visibility is applied after the other keys, so a wavelength set in the same call
+    is the one it uses. A scene without ``[atmosphere]`` has no σ to set (SceneError).
     """
     params = dict(scene.params)
     cfg = scene.config
+    fields = {key: resolve_field(key) for key in values}
+    visibility = None
     for key, val in values.items():
-        field = resolve_field(key)
+        field = fields[key]
+        if field == "atmosphere.visibility_km":
+            visibility = val
+            continue
         internal = schema.field(field).si_key
         if field == "target.incidence_deg":  # cos φ from the angle (not a factor)
             params[internal] = schema.to_si(field, val, jnp)
@@ -257,36 +268,45 @@ def with_params(scene: Scene, **values) -> Scene:
             raise SceneError(
                 f"{cfg.source_path}: {field}: unit does not match the transmitter's {sig}"
             )
-        if internal not in params and field not in _ADDABLE:
-            raise SceneError(
-                f"{cfg.source_path}: {field}: this scene has no such field "
-                f"(effects: {', '.join(cfg.effects)})"
-            )
+        if internal not in params:
+            raise _absent(cfg, field)
+        if field == "transmitter.wavelength_nm" and cfg.atmosphere == "visibility":
+            if "atmosphere.visibility_km" not in fields.values():
+                raise SceneError(
+                    f"{cfg.source_path}: {field}: the extinction was derived from the "
+                    "visibility at the file's wavelength; set visibility_km with it"
+                )
         v = schema.to_si(field, val)
         if not hasattr(v, "dtype"):
             v = jnp.asarray(v)
         params[internal] = v
-        if field == "atmosphere.extinction_per_km":
-            params.pop("visibility_m", None)
-            cfg = dataclasses.replace(
-                cfg, atmosphere="extinction", visibility_model=None, condition=None
+    if visibility is not None:
+        field = "atmosphere.visibility_km"
+        if "extinction_per_m" not in params:
+            raise _absent(cfg, field)
+        if "wavelength_m" not in params:
+            raise SceneError(
+                f"{cfg.source_path}: transmitter.wavelength_nm: needed for a visibility model"
             )
-        elif field == "atmosphere.visibility_km":
-            if "wavelength_m" not in params:
-                raise SceneError(
-                    f"{cfg.source_path}: transmitter.wavelength_nm: needed for a visibility model"
-                )
-            params.pop("extinction_per_m", None)
-            cfg = dataclasses.replace(
-                cfg,
-                atmosphere="visibility",
-                visibility_model=cfg.visibility_model or "kim",
-                condition=None,
-            )
+        model = cfg.visibility_model or schema.VISIBILITY_MODEL_DEFAULT
+        params["extinction_per_m"] = schema.visibility_to_si(
+            visibility, params["wavelength_m"], model
+        )
     return Scene(params, cfg, scene.source)
 
 
-_ADDABLE = {"atmosphere.extinction_per_km", "atmosphere.visibility_km"}
+def _absent(cfg: SceneConfig, field: str) -> SceneError:
+    """The error for a field the scene does not have (its structure is fixed at load)."""
+    if field.startswith("atmosphere.") and schema.field(field).si_key == "extinction_per_m":
+        return SceneError(
+            f"{cfg.source_path}: {field}: the scene has no [atmosphere] (vacuum); add one "
+            "to the scene file to set an extinction or a visibility, e.g. [atmosphere] "
+            "extinction_per_km = 0"
+        )
+    return SceneError(
+        f"{cfg.source_path}: {field}: this scene has no such field "
+        f"(effects: {', '.join(cfg.effects)})"
+    )
 
 
 # Fields that share an internal name but carry a unit tied to the scene's signal kind.
