@@ -180,7 +180,9 @@ def _level_conditions(clim: Climatology, cw, idx, levels):
 
 
 def _clear(scene: Scene) -> Scene:
-    """The scene with zero extinction: its log G is log G₀."""
+    """The scene with zero extinction: its log G is log G₀ (a vacuum scene's own)."""
+    if scene.atmosphere is None:
+        return scene
     zero = jnp.zeros((), jnp.result_type(scene.params["tx_signal"], float))
     return with_params(scene, extinction_per_km=zero)
 
