@@ -156,8 +156,12 @@ def calibrate(
             32) with a mask, so data sets of nearby row counts reuse one compiled
             program; the posterior is the unpadded one (padded rows add exactly 0 to
             the log density and are in no group of the tree). False: the exact shape.
-        sampler_kw: NUTS: ``dense_mass``, ``target_accept``, ``max_tree_depth``,
-            ``init_at_map``; emcee: ``walkers``.
+        sampler_kw: NUTS: ``dense_mass`` (``"auto"``, the default: dense up to
+            :data:`lrfcal.inference.samplers.nuts.DENSE_MASS_MAX_DIM` unconstrained
+            coordinates, else ``"block"``, a dense block over the scalar sites and a
+            diagonal over the per-group ones; or ``"dense"``/True, ``"diagonal"``/False;
+            recorded as ``mass_matrix`` in ``attrs["sampler_settings"]``),
+            ``target_accept``, ``max_tree_depth``, ``init_at_map``; emcee: ``walkers``.
 
     Returns:
         an arviz DataTree (see the module docstring); ``dt.attrs["gate"]`` holds the

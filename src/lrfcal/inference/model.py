@@ -98,6 +98,10 @@ __all__ = [
     "population_link",
     "sample_parameter",
     "sample_ridge",
+    "pooled_ridge",
+    "pooled_coordinate",
+    "pooled_ridge_reference",
+    "sample_pooled_ridge",
     "sample_physical",
     "identified_dim",
     "log_identified",
@@ -214,26 +218,39 @@ def sample_ridge(spec: Spec, noise=None, sigma=None) -> dict:
         log_scale = power * (jnp.log(sigma) - log_ref)
         t0 = centre + jnp.exp(log_scale) * t0
     kappa, logdet = _interval(sum(log_lo), sum(log_hi), t0)
-    logdet = logdet + log_scale
+    out, lp = _ridge_components(spec, kappa)
+    numpyro.factor("ridge_prior", lp + logdet + log_scale)
+    return out
+
+
+def _ridge_components(spec: Spec, kappa) -> tuple[dict, jax.Array]:
+    """The ridge components at log product ``kappa``: each but the pivot sampled within
+    the interval left feasible by κ and the others (site ``ridge_t_<name>``), the pivot
+    taking what remains. Returns the components (deterministic sites) and their log
+    prior density plus the log-Jacobian of t_j -> log x_j and of log x -> x."""
+    names = spec.ridge
+    pri = [spec.prior[k] for k in names]
+    log_lo = [_log_bound(p.support[0]) for p in pri]
+    log_hi = [_log_bound(p.support[1]) for p in pri]
+    flat = dist.ImproperUniform(dist.constraints.real, (), ())
     rem = kappa
     logs = {}
+    lp = 0.0
     for j, name in enumerate(names[:-1]):
         after_lo, after_hi = sum(log_lo[j + 1 :]), sum(log_hi[j + 1 :])
         lo = jnp.maximum(log_lo[j], rem - after_hi)
         hi = jnp.minimum(log_hi[j], rem - after_lo)
         t = numpyro.sample(f"ridge_t_{name}", flat)
         logs[name], ld = _interval(lo, hi, t)
-        logdet = logdet + ld
+        lp = lp + ld
         rem = rem - logs[name]
     logs[names[-1]] = rem
     out = {}
-    lp = logdet
     for name, p in zip(names, pri, strict=True):
         x = jnp.exp(logs[name])
         lp = lp + p.distribution().log_prob(x) + logs[name]
         out[name] = numpyro.deterministic(name, x)
-    numpyro.factor("ridge_prior", lp)
-    return out
+    return out, lp
 
 
 def noise_scaled(spec: Spec) -> bool:
@@ -247,11 +264,100 @@ def noise_scaled(spec: Spec) -> bool:
     return bool(spec.ridge) and spec.needs_sigma and set(spec.free) == set(spec.ridge)
 
 
+def pooled_ridge(spec: Spec) -> str | None:
+    """The partially pooled factor of the identified product that
+    :func:`sample_pooled_ridge` samples through the product of each group, or None.
+
+    It applies when the spec has a ridge (two or more scalar factors, :func:`sample_ridge`)
+    and one more factor, partially pooled per a group column, is the only grouped one:
+    a fleet of units with a C each and one target board (ρ, cos φ)."""
+    if not spec.ridge:
+        return None
+    grouped = [k for k in RIDGE_PARAMETERS if k in spec.prior and spec.prior[k].per is not None]
+    if len(grouped) != 1 or spec.prior[grouped[0]].pool != "partial":
+        return None
+    return grouped[0]
+
+
+def pooled_coordinate(spec: Spec, name: str) -> str:
+    """The per-group sampler coordinate of partially pooled parameter ``name``:
+    ``<name>_w`` (the group's log product, :func:`sample_pooled_ridge`) or ``<name>_z``
+    (the standardised offset, :func:`sample_parameter`)."""
+    return f"{name}_w" if pooled_ridge(spec) == name else f"{name}_z"
+
+
+@functools.lru_cache(maxsize=64)
+def _prior_log_mean(pr: Prior) -> float:
+    with jax.ensure_compile_time_eval():  # a constant, also when called while tracing
+        key = jax.random.PRNGKey(0)
+        x = np.asarray(pr.distribution().sample(key, (RIDGE_ORDER_DRAWS,)))
+    return float(np.mean(np.log(x)))
+
+
+def pooled_ridge_reference(spec: Spec) -> float:
+    """The offset of the group coordinates ``<name>_w``: the sum over the product's
+    factors of the prior mean of log x (a point inside every group's feasible
+    interval, so that the fixed start of the sampler has a finite density)."""
+    name = pooled_ridge(spec)
+    return sum(_prior_log_mean(spec.prior[k]) for k in (*spec.ridge, name))
+
+
+def sample_pooled_ridge(spec: Spec) -> dict:
+    """The ridge and a partially pooled factor (:func:`pooled_ridge`) sampled through
+    the log product of each group, the coordinate the rows pin.
+
+    Coordinates: w_g = log(x_g·Π r_i) per group g (site ``<name>_w``, offset by
+    :func:`pooled_ridge_reference`), t0 -> κ = log Π r_i within the interval left
+    feasible by the ridge's supports and by every group (lo_x < exp(w_g - κ) < hi_x),
+    then the ridge components as :func:`sample_ridge` does; x_g = exp(w_g - κ). The
+    population is centred on these values: fwd(x_g) ~ Normal(fwd(centre), tau)
+    (:func:`population_link`), the prior that the non-centred ``x = inv(fwd(centre) +
+    tau·z)``, z ~ N(0, 1), of :func:`sample_parameter` states; the same sites
+    ``<name>_pop`` and ``<name>_tau``. The map (w, t0, t_j) -> (x_g, r_i) is a
+    bijection onto the supports (w is flat; a w whose groups leave no feasible κ has
+    density 0), and the log-Jacobian is added: the target is exactly the posterior.
+
+    Why: with rows that pin each group's product, the non-centred offsets z_g follow a
+    curved path as the product's split between x and the ridge moves (the link is
+    logit, not log), and NUTS needs ever longer trajectories as groups are added
+    (measured on 100 units of 10 rows: 1000 leapfrog steps per draw, the tree depth
+    cap). In these coordinates the rows pin each w_g whatever the split."""
+    name = pooled_ridge(spec)
+    pr = spec.prior[name]
+    labels = spec.labels(name)
+    fwd, _ = population_link(pr)
+    centre = numpyro.sample(f"{name}_pop", pr.distribution(labels))
+    tau = numpyro.sample(f"{name}_tau", dist.HalfNormal(pr.pool_scale))
+    real = dist.constraints.real
+    v = numpyro.sample(f"{name}_w", dist.ImproperUniform(real, (), (len(labels),)))
+    w = pooled_ridge_reference(spec) + v
+    log_lo = sum(_log_bound(spec.prior[k].support[0]) for k in spec.ridge)
+    log_hi = sum(_log_bound(spec.prior[k].support[1]) for k in spec.ridge)
+    x_lo, x_hi = (_log_bound(b) for b in pr.support)
+    lo = jnp.maximum(log_lo, jnp.max(w) - x_hi)
+    hi = jnp.minimum(log_hi, jnp.min(w) - x_lo)
+    t0 = numpyro.sample("ridge_t_log_product", dist.ImproperUniform(real, (), ()))
+    kappa, logdet = _interval(lo, hi, t0)
+    logdet = jnp.where(hi > lo, logdet, -jnp.inf)  # no feasible split: density 0
+    out, lp = _ridge_components(spec, kappa)
+    log_x = w - kappa
+    x = jnp.exp(log_x)
+    slope = jax.vmap(jax.grad(fwd))(x)  # d fwd/dx > 0
+    unit = dist.Normal(fwd(centre), tau).log_prob(fwd(x)) + jnp.log(slope) + log_x
+    numpyro.factor("ridge_prior", lp + logdet + jnp.sum(unit))
+    out[name] = numpyro.deterministic(name, x)
+    return out
+
+
 def sample_physical(spec: Spec, ridge: bool, noise=None, sigma=None) -> dict:
     """Sample every free parameter: the ridge components through :func:`sample_ridge`
     when ``ridge`` (and the spec has a ridge; ``noise``, ``sigma``: its noise scaling),
-    the others from their priors."""
-    draws = sample_ridge(spec, noise, sigma) if ridge and spec.ridge else {}
+    and with a partially pooled factor through :func:`sample_pooled_ridge`; the others
+    from their priors."""
+    if ridge and pooled_ridge(spec) is not None:
+        draws = sample_pooled_ridge(spec)
+    else:
+        draws = sample_ridge(spec, noise, sigma) if ridge and spec.ridge else {}
     for name in spec.free:
         if name not in draws:
             draws[name] = sample_parameter(spec.prior[name], spec.labels(name))

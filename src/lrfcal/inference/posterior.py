@@ -37,7 +37,7 @@ import xarray as xr
 
 from lrfcal._io import atomic_netcdf
 from lrfcal.inference.diagnostics import gate, identifiability
-from lrfcal.inference.model import Problem, identified_dim
+from lrfcal.inference.model import Problem, identified_dim, pooled_coordinate
 from lrfcal.inference.observations import (
     KIND_CENSORED,
     KIND_NAMES,
@@ -86,9 +86,11 @@ UNCONSTRAINED_GROUPS = {"posterior": "unconstrained_posterior", "prior": "uncons
 
 def is_sampler_coordinate(name: str) -> bool:
     """Whether a site is a coordinate of the sampler and no model parameter: a ridge
-    coordinate ``ridge_t_*`` or the non-centred offset ``<parameter>_z`` of a partially
-    pooled parameter (the parameter itself is in ``posterior``)."""
-    return name.startswith("ridge_t_") or (name.endswith("_z") and name[:-2] in PARAMETERS)
+    coordinate ``ridge_t_*``, or the non-centred offset ``<parameter>_z`` or the group log
+    product ``<parameter>_w`` of a partially pooled parameter
+    (:func:`lrfcal.inference.model.pooled_coordinate`; the parameter itself is in
+    ``posterior``)."""
+    return name.startswith("ridge_t_") or (name[-2:] in ("_z", "_w") and name[:-2] in PARAMETERS)
 
 
 def row_variable(kind: str, key: str) -> str:
@@ -108,7 +110,7 @@ def site_dims(problem: Problem) -> tuple[dict, dict]:
             coords[pr.per] = labels
             dims[name] = [pr.per]
             if pr.pool:
-                dims[f"{name}_z"] = [pr.per]
+                dims[pooled_coordinate(problem.spec, name)] = [pr.per]
     dim = identified_dim(problem.spec)
     if dim is not None:
         dims["log_identified"] = [dim]
@@ -232,6 +234,17 @@ def _attrs(problem: Problem, res, seed: int, idx) -> dict:
             f"(budget {POINTWISE_BUDGET} values per variable)"
         ),
     }
+    pooled = {
+        name: (
+            f"group log product ({name}_w)"
+            if pooled_coordinate(problem.spec, name).endswith("_w")
+            else f"non-centred offset ({name}_z)"
+        )
+        for name, pr in problem.priors.items()
+        if pr.pool == "partial"
+    }
+    if pooled:
+        attrs["pooled_parameterisation"] = json.dumps(pooled)
     if m is not None:
         info = {"converged": bool(m["converged"]), "steps": int(m["steps"])}
         if "laplace_positive_definite" in m:
@@ -336,6 +349,8 @@ def _parameter_attrs(name: str) -> tuple[str, str] | None:
         return "1", f"population scale of {base} (on its log or logit scale)"
     if base in PARAMETER_ATTRS and tail == "z":
         return "1", f"standardised offset of {base} from its population centre"
+    if base in PARAMETER_ATTRS and tail == "w":
+        return "1", f"ln(C * rho * cos_phi) of each group of {base}, less a fixed offset"
     if name == "ridge_t_log_product":
         return "1", "ridge coordinate of ln(C * rho * cos_phi) (unconstrained)"
     if name.startswith("ridge_t_"):

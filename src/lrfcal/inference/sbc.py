@@ -5,7 +5,7 @@ For each of N simulations: draw the parameters from the prior (numpyro ``Predict
 ``log R_obs = log R_max + sigma_obs·ε`` (``rows_per_condition`` rows for every
 combination of the group labels the priors name: e.g. ``alpha_per_km`` per
 ``condition`` with a ``loc`` table gets one group of rows per label), fit them with NUTS
-in the same unconstrained space, ridge coordinates, dense mass matrix and MAP start as
+in the same unconstrained space, ridge coordinates, mass-matrix rule and MAP start as
 :func:`lrfcal.inference.samplers.nuts.run_nuts`, and record the rank of every true value
 among L (thinned) posterior draws: ``rank = #{draws < truth}`` in {0, ..., L}. If the
 sampler and the model are right, every rank is uniform on {0, ..., L}.

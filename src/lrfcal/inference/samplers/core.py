@@ -7,11 +7,12 @@ all call these functions). All return draws of the *constrained* sites as
 ``{name: array (chain, draw, ...)}`` plus sampler statistics, which
 :mod:`lrfcal.inference.calibrate` turns into one DataTree.
 
-NUTS runs numpyro's ``hmc`` kernels (``algo="NUTS"``, dense mass matrix, window
-adaptation) in a ``lax.scan``, vmapped over chains, the chain axis sharded over the
-local devices (``NamedSharding``) so that host devices or GPUs run chains side by side.
-The scan is cut into equal segments so that a progress bar can advance between them;
-every segment is the same compiled program.
+NUTS runs numpyro's ``hmc`` kernels (``algo="NUTS"``, window adaptation, the mass
+matrix of :func:`lrfcal.inference.samplers.nuts.mass_structure`) in a ``lax.scan``,
+vmapped over chains, the chain axis sharded over the local devices (``NamedSharding``)
+so that host devices or GPUs run chains side by side. The scan is cut into equal
+segments so that a progress bar can advance between them; every segment is the same
+compiled program.
 
 Modules: the log density, the MAP search and the results are here; NUTS is in
 :mod:`lrfcal.inference.samplers.nuts`, emcee in :mod:`lrfcal.inference.samplers.emcee`
@@ -45,6 +46,8 @@ __all__ = [
     "NUTS_FIELDS",
     "map_program",
     "MAP_MAX_STEPS",
+    "MAP_DIM_PER_CAP",
+    "map_max_steps",
 ]
 
 #: Progress segments per NUTS run (warmup + draws cut into this many equal scans).
@@ -53,6 +56,19 @@ SEGMENTS = 20
 #: (1e-10 relative) and a step cap that the reference problems meet in < 100 steps.
 MAP_RTOL = MAP_ATOL = 1e-10
 MAP_MAX_STEPS = 500
+#: Coordinates per MAP_MAX_STEPS BFGS steps: a quasi-Newton search builds its curvature
+#: one direction per step, so the steps it needs grow with the dimension (the pooled
+#: fleet model: 425 steps at 45 coordinates, 40 units of 6 rows; 500 at 105, 100 units
+#: of 10 rows; not converged in 500 at 505, 500 units).
+MAP_DIM_PER_CAP = 100
+
+
+def map_max_steps(dim: int) -> int:
+    """The BFGS step cap for a density of ``dim`` coordinates: MAP_MAX_STEPS per
+    started MAP_DIM_PER_CAP coordinates (500 up to 100 coordinates, 3000 at 505)."""
+    return MAP_MAX_STEPS * max(1, -(-int(dim) // MAP_DIM_PER_CAP))
+
+
 #: Unconstrained start of the MAP search, and the fallback start when it fails:
 #: uniform in (-0.5, 0.5) per coordinate (numpyro's ``init_to_uniform(radius=0.5)``).
 INIT_RADIUS = 0.5
@@ -204,7 +220,7 @@ def find_map(spec: Spec, data, *, max_steps: int | None = None) -> dict:
     Returns {"x_map", "converged", "steps"}; a failed search returns the last iterate
     with ``converged`` False (the caller decides, and records, what to do)."""
     d = density(spec, data)
-    max_steps = MAP_MAX_STEPS if max_steps is None else max_steps
+    max_steps = map_max_steps(d.x0.shape[0]) if max_steps is None else max_steps
     x, ok, steps = _map_program(spec, int(max_steps))(d.x0, data)
     return {"x_map": np.asarray(x), "converged": bool(ok), "steps": int(steps)}
 

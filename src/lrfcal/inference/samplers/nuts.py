@@ -1,6 +1,7 @@
 """NUTS over ``model(spec, data)`` (see :mod:`lrfcal.inference.samplers.core`).
 
-numpyro's ``hmc`` kernels (``algo="NUTS"``, dense mass matrix, window adaptation) run in
+numpyro's ``hmc`` kernels (``algo="NUTS"``, window adaptation; the mass matrix of
+:func:`mass_structure`: dense up to :data:`DENSE_MASS_MAX_DIM` coordinates) run in
 a ``lax.scan``, the chain axis sharded over the local devices (``shard_map``) so that
 host devices or GPUs run chains side by side. The scan is cut into equal segments so
 that a progress bar can advance between them; every segment is the same compiled
@@ -22,7 +23,6 @@ from jax.sharding import Mesh, PartitionSpec
 from lrfcal.errors import SamplerError
 from lrfcal.inference.model import Problem, Spec, model
 from lrfcal.inference.samplers.core import (
-    MAP_MAX_STEPS,
     SEGMENTS,
     SamplerResult,
     check_sizes,
@@ -30,10 +30,11 @@ from lrfcal.inference.samplers.core import (
     count_trace,
     density,
     find_map,
+    map_max_steps,
     map_program,
 )
 
-__all__ = ["run_nuts", "run_nuts_batch"]
+__all__ = ["run_nuts", "run_nuts_batch", "mass_structure", "DENSE_MASS_MAX_DIM", "MASS_MATRICES"]
 
 
 def _chain_devices(chains: int) -> int:
@@ -68,7 +69,7 @@ def _nuts_program(
     spec: Spec,
     warmup: int,
     seg_len: int,
-    dense_mass: bool,
+    dense_mass: bool | tuple[tuple[str, ...], ...],
     target_accept: float,
     max_tree: int,
     n_dev: int,
@@ -87,7 +88,7 @@ def _nuts_program(
         return init_kernel(
             compiled_density(spec).unravel(x_init),
             warmup,
-            dense_mass=dense_mass,
+            dense_mass=dense_mass if isinstance(dense_mass, bool) else list(dense_mass),
             target_accept_prob=target_accept,
             max_tree_depth=max_tree,
             model_args=(data,),
@@ -128,6 +129,40 @@ def _nuts_settings(chains, warmup, draws, target_accept, chain_method):
     return seg_len, n_seg, chain_method, _chain_devices(chains)
 
 
+#: The largest unconstrained dimension at which ``dense_mass="auto"`` adapts a dense
+#: mass matrix; above it, a dense block over the scalar sites and a diagonal over the
+#: per-group ones (``"block"``). Measured on the pooled fleet model (C per unit, 10 rows
+#: each, 2 chains x 500 draws after 300 warmup): at 10 units (15 coordinates) dense
+#: takes 31-43 leapfrog steps per draw and a diagonal 65-67 with 11-13 divergences; at
+#: 100 units (105 coordinates) dense takes 166-197 steps and a diagonal 82-95, none
+#: divergent. A dense matrix costs O(d²) per step and O(d³) per adaptation window.
+DENSE_MASS_MAX_DIM = 40
+MASS_MATRICES = ("auto", "dense", "diagonal", "block")
+
+
+def mass_structure(d, dense_mass) -> tuple[str, bool | tuple[tuple[str, ...], ...]]:
+    """(name, numpyro structure) of the mass matrix that ``dense_mass`` asks for on the
+    flat density ``d``: ``True``/``"dense"`` one dense matrix, ``False``/``"diagonal"``
+    a diagonal, ``"block"`` a dense block over the scalar sites (hyperparameters, the
+    ridge, sigma_obs) and a diagonal over every per-group site (numpyro's structured
+    mass matrix: a cost linear in the groups), ``"auto"`` dense up to
+    :data:`DENSE_MASS_MAX_DIM` coordinates, else block."""
+    if isinstance(dense_mass, bool):
+        dense_mass = "dense" if dense_mass else "diagonal"
+    if dense_mass not in MASS_MATRICES:
+        raise SamplerError(
+            f"dense_mass must be True, False or one of {', '.join(MASS_MATRICES)}, "
+            f"got {dense_mass!r}"
+        )
+    if dense_mass == "auto":
+        dense_mass = "dense" if d.x0.shape[0] <= DENSE_MASS_MAX_DIM else "block"
+    if dense_mass != "block":
+        return dense_mass, dense_mass == "dense"
+    sites = d.unravel(d.x0)
+    scalar = tuple(sorted(k for k, v in sites.items() if jnp.size(v) == 1))
+    return "block", (scalar,) if scalar else False
+
+
 @functools.lru_cache(maxsize=16)
 def _batch_programs(spec: Spec, map_steps: int, *nuts_args):
     """The MAP search (:func:`~lrfcal.inference.samplers.core.map_program`) and the NUTS
@@ -149,7 +184,7 @@ def run_nuts_batch(
     warmup: int = 500,
     draws: int = 1000,
     seed: int = 0,
-    dense_mass: bool = True,
+    dense_mass: bool | str = "auto",
     target_accept: float = 0.9,
     max_tree_depth: int = 10,
     init_at_map: bool = True,
@@ -166,14 +201,15 @@ def run_nuts_batch(
         chains, warmup, draws, target_accept, chain_method
     )
     d = density(spec, problems[0].data)
+    mass, structure = mass_structure(d, dense_mass)
     data = jax.tree.map(lambda *a: jnp.stack(a), *[p.data for p in problems])
     t0 = time.perf_counter()
     find, init, segment = _batch_programs(
         spec,
-        MAP_MAX_STEPS,
+        map_max_steps(d.x0.shape[0]),
         warmup,
         seg_len,
-        bool(dense_mass),
+        structure,
         float(target_accept),
         int(max_tree_depth),
         n_dev,
@@ -214,7 +250,7 @@ def run_nuts_batch(
             chains,
             warmup,
             draws,
-            dense_mass,
+            mass,
             target_accept,
             max_tree_depth,
             n_dev,
@@ -242,7 +278,8 @@ def _settings(
         "chains": chains,
         "warmup": warmup,
         "draws": draws,
-        "dense_mass": bool(dense_mass),
+        "dense_mass": dense_mass == "dense",
+        "mass_matrix": dense_mass,
         "target_accept": float(target_accept),
         "max_tree_depth": int(max_tree_depth),
         "chain_devices": n_dev,
@@ -259,7 +296,7 @@ def run_nuts(
     draws: int = 1000,
     seed: int = 0,
     progress: bool = True,
-    dense_mass: bool = True,
+    dense_mass: bool | str = "auto",
     target_accept: float = 0.9,
     max_tree_depth: int = 10,
     init_at_map: bool = True,
@@ -280,6 +317,7 @@ def run_nuts(
     )
     spec, data = problem.spec, problem.data
     d = density(spec, data)
+    mass, structure = mass_structure(d, dense_mass)
     t0 = time.perf_counter()
     x_init, map_info = d.x0, None
     if init_at_map:
@@ -294,7 +332,7 @@ def run_nuts(
         spec,
         warmup,
         seg_len,
-        bool(dense_mass),
+        structure,
         float(target_accept),
         int(max_tree_depth),
         n_dev,
@@ -310,7 +348,7 @@ def run_nuts(
         chains,
         warmup,
         draws,
-        dense_mass,
+        mass,
         target_accept,
         max_tree_depth,
         n_dev,
