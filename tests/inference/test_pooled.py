@@ -13,6 +13,7 @@ from conftest import MODELS
 from scipy import stats
 
 import lrfcal
+from lrfcal.errors import CalibrationError
 from lrfcal.inference.model import (
     Spec,
     build_problem,
@@ -193,17 +194,30 @@ def test_mass_matrix_is_dense_for_few_units_and_a_block_for_many():
     assert mass_structure(density(problem.spec, problem.data), "auto") == ("dense", True)
 
 
+def test_pooled_offsets_turn_the_group_log_products_off():
+    """``pooled="offsets"``: the non-centred offsets ``C_z`` (one per unit) in place of
+    ``C_w``; a value outside POOLED_COORDINATES is a one-line error."""
+    scene, obs = lrfcal.load_scene(SCENE), _unit_rows(3)
+    problem = build_problem(scene, obs, fleet_priors(), pooled="offsets")
+    assert pooled_ridge(problem.spec) is None
+    assert pooled_coordinate(problem.spec, "C") == "C_z"
+    sites = density(problem.spec, problem.data).unravel(jnp.zeros(8))
+    assert sites["C_z"].shape == (3,) and "C_w" not in sites
+    with pytest.raises(CalibrationError, match="pooled must be one of auto, offsets"):
+        build_problem(scene, obs, fleet_priors(), pooled="centred")
+
+
 def test_pooled_posterior_recovers_the_simulated_fleet(tmp_path):
     """40 units of 6 rows from a known population: the gate passes, the units' log
     products log(C_u·ρ·cos φ) (what the rows identify) fall in their 90 % intervals for
-    at least 30 of 40 units (binomial(40, 0.9): P(X < 30) = 0.0026, scipy), and the
+    at least 30 of 40 units (binomial(40, 0.9): P(X < 30) = 0.0015, scipy), and the
     population centre and scale (truth: C 0.3, 0.3 on the logit scale) in their 99 %
     intervals; the tree records the block mass matrix and the coordinate."""
     import json
 
     scene, obs, c_true = _fleet_observations(tmp_path, 40, 6, seed=3)
     dt = lrfcal.calibrate(
-        scene, obs, fleet_priors(), chains=4, warmup=300, draws=300, seed=0, progress=False
+        scene, obs, fleet_priors(), chains=4, warmup=300, draws=1000, seed=0, progress=False
     )
     assert json.loads(dt.attrs["gate"])["passed"], dt.attrs["gate"]
     settings = json.loads(dt.attrs["sampler_settings"])
@@ -214,7 +228,7 @@ def test_pooled_posterior_recovers_the_simulated_fleet(tmp_path):
     ident = post["log_identified"].values.reshape(-1, 40)
     lo, hi = np.quantile(ident, [0.05, 0.95], axis=0)
     truth = np.log(c_true * TRUTH["rho"] * TRUTH["cos_phi"])
-    assert stats.binom.cdf(29, 40, 0.9) < 0.003
+    assert stats.binom.cdf(29, 40, 0.9) < 0.002
     assert np.sum((lo < truth) & (truth < hi)) >= 30
     for name, value in (("C_pop", 0.3), ("C_tau", 0.3)):
         q = np.quantile(post[name].values, [0.005, 0.995])

@@ -128,6 +128,7 @@ def calibrate(
     newton_steps: int = DEFAULT_NEWTON_STEPS,
     pointwise_draws: int | None = None,
     pad_rows: bool = True,
+    pooled: str = "auto",
     **sampler_kw,
 ) -> xr.DataTree:
     """Infer C, ρ, α, cos φ (those with priors) and sigma_obs from observations.
@@ -156,6 +157,12 @@ def calibrate(
             32) with a mask, so data sets of nearby row counts reuse one compiled
             program; the posterior is the unpadded one (padded rows add exactly 0 to
             the log density and are in no group of the tree). False: the exact shape.
+        pooled: the coordinates of a partially pooled C (or ρ, cos φ) beside a ridge of
+            the other factors: ``"auto"`` each group's log product
+            (:func:`lrfcal.inference.model.sample_pooled_ridge`; for rows that pin each
+            group more tightly than the population spreads), ``"offsets"`` the
+            non-centred offsets (for groups that agree to within what their rows pin).
+            Recorded in ``attrs["pooled_parameterisation"]``.
         sampler_kw: NUTS: ``dense_mass`` (``"auto"``, the default: dense up to
             :data:`lrfcal.inference.samplers.nuts.DENSE_MASS_MAX_DIM` unconstrained
             coordinates, else ``"block"``, a dense block over the scalar sites and a
@@ -184,6 +191,7 @@ def calibrate(
         robust=robust,
         newton_steps=newton_steps,
         pad_rows=pad_rows,
+        pooled=pooled,
     )
     res = run_sampler(
         problem, sampler, chains, draws, warmup, seed, progress, laplace_draws, sampler_kw

@@ -112,6 +112,7 @@ __all__ = [
     "obs_col",
     "BLOCKS",
     "LIKELIHOODS",
+    "POOLED_COORDINATES",
     "RIDGE_ORDER_DRAWS",
     "NOISE_SCALE_OFF",
     "noise_scaled",
@@ -270,8 +271,15 @@ def pooled_ridge(spec: Spec) -> str | None:
 
     It applies when the spec has a ridge (two or more scalar factors, :func:`sample_ridge`)
     and one more factor, partially pooled per a group column, is the only grouped one:
-    a fleet of units with a C each and one target board (ρ, cos φ)."""
-    if not spec.ridge:
+    a fleet of units with a C each and one target board (ρ, cos φ); ``pooled="offsets"``
+    (:data:`POOLED_COORDINATES`) turns it off.
+
+    These coordinates suit rows that pin each group's product more tightly than the
+    population spreads (10 rows a unit at sigma_obs 0.05 against a spread of 0.3 on the
+    logit scale); where the groups agree to within what their rows pin, C_tau's
+    posterior reaches down to that width and the centred population has a funnel, which
+    the non-centred offsets avoid."""
+    if not spec.ridge or spec.pooled == "offsets":
         return None
     grouped = [k for k in RIDGE_PARAMETERS if k in spec.prior and spec.prior[k].per is not None]
     if len(grouped) != 1 or spec.prior[grouped[0]].pool != "partial":
@@ -417,6 +425,10 @@ BLOCKS = ("point", "censored", "trial")
 
 
 LIKELIHOODS = ("range", "signal")
+#: Coordinates of a partially pooled factor of the ridge: ``"auto"`` each group's log
+#: product where :func:`pooled_ridge` applies, ``"offsets"`` always the non-centred
+#: offsets of :func:`sample_parameter`.
+POOLED_COORDINATES = ("auto", "offsets")
 
 
 #: Prior draws used to order the ridge components by prior width (log-sd). The relative
@@ -440,6 +452,7 @@ class Spec:
     newton_steps: int = DEFAULT_NEWTON_STEPS
     ridge: tuple[str, ...] = ()  # ridge components, narrowest prior first, pivot last
     padded: bool = False  # counts are bucket sizes; each block's "mask" marks real rows
+    pooled: str = "auto"  # a pooled ridge factor's coordinates: POOLED_COORDINATES
 
     @functools.cached_property
     def prior(self) -> dict[str, Prior]:
@@ -611,6 +624,7 @@ def build_problem(
     robust: bool = False,
     newton_steps: int = DEFAULT_NEWTON_STEPS,
     pad_rows: bool = False,
+    pooled: str = "auto",
 ) -> Problem:
     """Resolve scene, observations and priors into a :class:`Problem` (validates).
 
@@ -620,6 +634,10 @@ def build_problem(
     0, and adds exactly 0 to the log density (:class:`PaddedRows`)."""
     if likelihood not in LIKELIHOODS:
         raise CalibrationError(f"likelihood must be 'range' or 'signal', got {likelihood!r}")
+    if pooled not in POOLED_COORDINATES:
+        raise CalibrationError(
+            f"pooled must be one of {', '.join(POOLED_COORDINATES)}, got {pooled!r}"
+        )
     try:
         check_newton_steps(newton_steps)
     except ValueError as e:
@@ -647,6 +665,7 @@ def build_problem(
         newton_steps=int(newton_steps),
         ridge=_ridge_order(priors),
         padded=bool(pad_rows),
+        pooled=pooled,
     )
     data: dict = {"scene": scene}
     for kind, block in enumerate(BLOCKS):
