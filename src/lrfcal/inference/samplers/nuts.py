@@ -10,6 +10,7 @@ program.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import sys
 import time
@@ -115,8 +116,26 @@ def _nuts_program(
     return jax.jit(init), jax.jit(segment)
 
 
-def _nuts_settings(chains, warmup, draws, target_accept, chain_method):
-    """Checked sizes, and (segment length, segments, chain method, devices)."""
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """The checked settings of one NUTS run (lone or batched): the sizes, the segment
+    plan, the chain method and devices, the mass matrix, the arguments after the spec
+    of the compiled programs, and the ``settings`` record every result carries."""
+
+    chains: int
+    warmup: int
+    draws: int
+    seg_len: int
+    n_seg: int
+    program_args: tuple
+    settings: dict
+
+
+def _setup(
+    d, chains, warmup, draws, dense_mass, target_accept, max_tree_depth, chain_method, init_at_map
+) -> _Setup:
+    """Check the settings of a run on the flat density ``d`` and plan it (one place for
+    :func:`run_nuts` and :func:`run_nuts_batch`, so the two cannot drift apart)."""
     check_sizes(chains, warmup, draws)
     if not 0.0 < target_accept < 1.0:
         raise SamplerError(f"target_accept must be in (0, 1), got {target_accept!r}")
@@ -127,7 +146,37 @@ def _nuts_settings(chains, warmup, draws, target_accept, chain_method):
         chain_method = "map" if jax.default_backend() == "cpu" else "vmap"
     if chain_method not in ("map", "vmap"):
         raise SamplerError(f"chain_method must be 'map' or 'vmap', got {chain_method!r}")
-    return seg_len, n_seg, chain_method, _chain_devices(chains)
+    n_dev = _chain_devices(chains)
+    mass, structure = mass_structure(d, dense_mass)
+    args = (
+        warmup,
+        seg_len,
+        structure,
+        float(target_accept),
+        int(max_tree_depth),
+        n_dev,
+        chain_method,
+    )
+    settings = {
+        "sampler": "nuts",
+        "chains": chains,
+        "warmup": warmup,
+        "draws": draws,
+        "dense_mass": mass == "dense",
+        "mass_matrix": mass,
+        "target_accept": float(target_accept),
+        "max_tree_depth": int(max_tree_depth),
+        "chain_devices": n_dev,
+        "chain_method": chain_method,
+        "init_at_map": bool(init_at_map),
+    }
+    return _Setup(chains, warmup, draws, seg_len, n_seg, args, settings)
+
+
+def _result(run: _Setup, recs, d, data, secs: float, map_info, **settings) -> SamplerResult:
+    """One run's (or one unit's) :class:`SamplerResult` from its segment records."""
+    samples, stats = _collect(recs, d, data, run.chains, run.warmup, run.draws)
+    return SamplerResult(samples, stats, {**run.settings, **settings}, secs, {"map": map_info})
 
 
 #: The largest unconstrained dimension at which ``dense_mass="auto"`` adapts a dense
@@ -198,24 +247,21 @@ def run_nuts_batch(
     spec = problems[0].spec
     if any(p.spec != spec for p in problems):
         raise SamplerError("run_nuts_batch: the problems of one batch must share a spec")
-    seg_len, n_seg, chain_method, n_dev = _nuts_settings(
-        chains, warmup, draws, target_accept, chain_method
-    )
     d = density(spec, problems[0].data)
-    mass, structure = mass_structure(d, dense_mass)
+    run = _setup(
+        d,
+        chains,
+        warmup,
+        draws,
+        dense_mass,
+        target_accept,
+        max_tree_depth,
+        chain_method,
+        init_at_map,
+    )
     data = jax.tree.map(lambda *a: jnp.stack(a), *[p.data for p in problems])
     t0 = time.perf_counter()
-    find, init, segment = _batch_programs(
-        spec,
-        map_max_steps(d.x0.shape[0]),
-        warmup,
-        seg_len,
-        structure,
-        float(target_accept),
-        int(max_tree_depth),
-        n_dev,
-        chain_method,
-    )
+    find, init, segment = _batch_programs(spec, map_max_steps(d.x0.shape[0]), *run.program_args)
     n_units = len(problems)
     x_init = jnp.broadcast_to(d.x0, (n_units,) + d.x0.shape)
     maps: list = [None] * n_units
@@ -242,52 +288,22 @@ def run_nuts_batch(
     keys = jax.random.split(jax.random.PRNGKey(seed), chains)
     x_inits = jnp.broadcast_to(x_init[:, None], (n_units, chains) + d.x0.shape)
     states = init(keys, x_inits, data)
-    recs = _run_segments(segment, states, data, n_seg, chains, seg_len, False, warmup + draws)
+    recs = _run_segments(
+        segment, states, data, run.n_seg, chains, run.seg_len, False, warmup + draws
+    )
     secs = (time.perf_counter() - t0) / n_units
-    out = []
-    for u in range(n_units):
-        mine = [jax.tree.map(lambda a, u=u: np.asarray(a[u]), r) for r in recs]
-        samples, stats = _collect(mine, d, units[u], chains, warmup, draws)
-        settings = _settings(
-            chains,
-            warmup,
-            draws,
-            mass,
-            target_accept,
-            max_tree_depth,
-            n_dev,
-            chain_method,
-            init_at_map,
+    return [
+        _result(
+            run,
+            [jax.tree.map(lambda a, u=u: np.asarray(a[u]), r) for r in recs],
+            d,
+            units[u],
+            secs,
+            maps[u],
+            batch_units=n_units,
         )
-        settings["batch_units"] = n_units
-        out.append(SamplerResult(samples, stats, settings, secs, {"map": maps[u]}))
-    return out
-
-
-def _settings(
-    chains,
-    warmup,
-    draws,
-    dense_mass,
-    target_accept,
-    max_tree_depth,
-    n_dev,
-    chain_method,
-    init_at_map,
-) -> dict:
-    return {
-        "sampler": "nuts",
-        "chains": chains,
-        "warmup": warmup,
-        "draws": draws,
-        "dense_mass": dense_mass == "dense",
-        "mass_matrix": dense_mass,
-        "target_accept": float(target_accept),
-        "max_tree_depth": int(max_tree_depth),
-        "chain_devices": n_dev,
-        "chain_method": chain_method,
-        "init_at_map": bool(init_at_map),
-    }
+        for u in range(n_units)
+    ]
 
 
 def run_nuts(
@@ -314,12 +330,19 @@ def run_nuts(
     ``init_to_value``) when ``init_at_map`` and the search converged; otherwise at the
     fixed uniform start (and ``extra["map"]`` says so).
     """
-    seg_len, n_seg, chain_method, n_dev = _nuts_settings(
-        chains, warmup, draws, target_accept, chain_method
-    )
     spec, data = problem.spec, problem.data
     d = density(spec, data)
-    mass, structure = mass_structure(d, dense_mass)
+    run = _setup(
+        d,
+        chains,
+        warmup,
+        draws,
+        dense_mass,
+        target_accept,
+        max_tree_depth,
+        chain_method,
+        init_at_map,
+    )
     t0 = time.perf_counter()
     x_init, map_info = d.x0, None
     if init_at_map:
@@ -328,36 +351,14 @@ def run_nuts(
             x_init = jnp.asarray(map_info["x_map"])
             data, x_init, info = _reparameterised(spec, d, data, x_init)
             map_info.update(info)
-    total = warmup + draws
-    init, segment = _nuts_program(
-        spec,
-        warmup,
-        seg_len,
-        structure,
-        float(target_accept),
-        int(max_tree_depth),
-        n_dev,
-        chain_method,
-    )
+    init, segment = _nuts_program(spec, *run.program_args)
     keys = jax.random.split(jax.random.PRNGKey(seed), chains)
     x_inits = jnp.broadcast_to(x_init, (chains,) + x_init.shape)
     states = init(keys, x_inits, data)
-    recs = _run_segments(segment, states, data, n_seg, chains, seg_len, progress, total)
-    samples, stats = _collect(recs, d, data, chains, warmup, draws)
-    secs = time.perf_counter() - t0
-    settings = _settings(
-        chains,
-        warmup,
-        draws,
-        mass,
-        target_accept,
-        max_tree_depth,
-        n_dev,
-        chain_method,
-        init_at_map,
+    recs = _run_segments(
+        segment, states, data, run.n_seg, chains, run.seg_len, progress, warmup + draws
     )
-    extra = {"map": map_info}
-    return SamplerResult(samples, stats, settings, secs, extra)
+    return _result(run, recs, d, data, time.perf_counter() - t0, map_info)
 
 
 #: Step in log sigma_obs of the central difference that gives the noise-scaling power: a
