@@ -265,16 +265,17 @@ def sample_ridge(spec: Spec, noise=None, sigma=None, shear=None, alpha=None) -> 
         g = _interval_inverse(lo, hi, line) - _interval_inverse(lo, hi, kappa_m)
         t0 = t0 + jnp.where(b == 0.0, 0.0, g)
     kappa, logdet = _interval(sum(log_lo), sum(log_hi), t0)
-    out, lp = _ridge_components(spec, kappa)
-    numpyro.factor("ridge_prior", lp + logdet + log_scale)
+    out, lp = _ridge_components(spec, kappa, logdet + log_scale)
+    numpyro.factor("ridge_prior", lp)
     return out
 
 
-def _ridge_components(spec: Spec, kappa) -> tuple[dict, jax.Array]:
+def _ridge_components(spec: Spec, kappa, lp=0.0) -> tuple[dict, jax.Array]:
     """The ridge components at log product ``kappa``: each but the pivot sampled within
     the interval left feasible by κ and the others (site ``ridge_t_<name>``), the pivot
-    taking what remains. Returns the components (deterministic sites) and their log
-    prior density plus the log-Jacobian of t_j -> log x_j and of log x -> x."""
+    taking what remains. Returns the components (deterministic sites) and ``lp`` plus
+    their log prior density and the log-Jacobian of t_j -> log x_j and of log x -> x
+    (added in that order, one term at a time)."""
     names = spec.ridge
     pri = [spec.prior[k] for k in names]
     log_lo = [_log_bound(p.support[0]) for p in pri]
@@ -282,7 +283,6 @@ def _ridge_components(spec: Spec, kappa) -> tuple[dict, jax.Array]:
     flat = dist.ImproperUniform(dist.constraints.real, (), ())
     rem = kappa
     logs = {}
-    lp = 0.0
     for j, name in enumerate(names[:-1]):
         after_lo, after_hi = sum(log_lo[j + 1 :]), sum(log_hi[j + 1 :])
         lo = jnp.maximum(log_lo[j], rem - after_hi)
