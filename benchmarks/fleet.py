@@ -9,11 +9,12 @@ tests/inference/test_fleet.py's ``unit_rows``. tiny: 4 units, NUTS 2x60+60; quic
 units, 2x500+300 (2x300+300 failed the gate for 11 of 16 units); full: 64 units,
 4x500+300. Every unit gets the same seed (as calibrate_many gives each unit ``seed``).
 
-Series "in-process": ``calibrate_many`` (batches of ``DEFAULT_BATCH`` = 8 units, each
-batch one vmapped NUTS program; the default row; quick and full also batches of 1)
-against the baseline of a Python loop of ``calibrate`` per unit with the same scene,
-priors, sampler settings and seed, so ``baseline_seconds_per_item / seconds_per_item``
-is the speed-up of batching. All are warm: a warm-up fleet of the same bucket and batch
+Series "in-process": ``calibrate_many`` at its default batch (``default_batch()``: 1
+on a CPU, each unit run as ``calibrate`` runs it; the default row) and, in quick and
+full, batches of ``DEFAULT_BATCH`` = 8 (one vmapped NUTS program per batch), against
+the baseline of a Python loop of ``calibrate`` per unit with the same scene, priors,
+sampler settings and seed, so ``baseline_seconds_per_item / seconds_per_item`` is the
+speed-up over the loop. All are warm: a warm-up fleet of the same bucket and batch
 width (other data) ran each first.
 Error: max over the units of |Δ median C| / (posterior sd of C) between the batched and
 the serial fit of the same unit (0: the same bits; calibrate_many promises equality up
@@ -21,8 +22,8 @@ to the round-off of the batched program). Series "workers" (quick and full only:
 worker compiles the programs again, 35-60 s on 2 cores, beyond the tiny budget):
 ``calibrate_many(client=...)`` on a ``LocalCluster(n_workers=N, threads_per_worker=1,
 processes=True)`` for N = 1, 2, each worker warmed first (the warm-up fleet calibrated
-in it, x64 as here), against the in-process batched run (baseline), error as above
-against the in-process batched fits.
+in it, x64 as here), against the in-process default run (baseline), error as above
+against the in-process fits.
 Notes: units per second, whether the draws are bit-identical, the gate verdicts, the
 cluster start-up time. Item = one unit calibrated.
 """
@@ -134,7 +135,7 @@ def _check(results: dict) -> dict:
 
 def run(ctx) -> list[Row]:
     import lrfcal
-    from lrfcal.inference.fleet import DEFAULT_BATCH
+    from lrfcal.inference.fleet import DEFAULT_BATCH, default_batch
 
     n_units, chains, draws, warmup = ctx.pick((4, 2, 60, 60), (16, 2, 500, 300), (64, 4, 500, 300))
     size = {"chains": chains, "draws": draws, "warmup": warmup, "seed": SEED, "progress": False}
@@ -142,77 +143,74 @@ def run(ctx) -> list[Row]:
     scene = lrfcal.load_scene(ctx.file(SCENE))
     priors = lrfcal.load_priors(ctx.file(PRIORS))
     units = fleet(ctx.file(DATA), n_units, seed=1)
-    width = min(DEFAULT_BATCH, n_units)
-    warm = fleet(ctx.file(DATA), width, seed=2)  # same bucket and batch width, other data
+    dflt, wide = default_batch(), min(DEFAULT_BATCH, n_units)
+    warm = fleet(ctx.file(DATA), wide, seed=2)  # same bucket and batch width, other data
 
-    def batched(us, **kw):
+    def many(us, **kw):
         return _check(lrfcal.calibrate_many(scene, us, priors, **size, **kw))
 
     def serial(us):
         return {u: lrfcal.calibrate(scene, df, priors, **size) for u, df in us.items()}
 
-    t_cw, _ = _timed(lambda: batched(warm))  # compiles the batched programs
     t_sw, _ = _timed(lambda: serial(dict(list(warm.items())[:1])))  # compiles calibrate's
-    t_b, res_b = _timed(lambda: batched(units))
+    many(dict(list(warm.items())[:dflt]))  # the default batch's (on a CPU: calibrate's)
+    t_d, res_d = _timed(lambda: many(units))
     t_s, res_s = _timed(lambda: serial(units))
-    err, rel = _compare(res_b, res_s)
+    err, rel = _compare(res_d, res_s)
     ctx.note(
-        f"fleet: {n_units} units of 25-32 rows, {nuts}: calibrate_many {n_units / t_b:.2f} "
-        f"units/s (batches of {width}), calibrate loop {n_units / t_s:.2f} units/s "
-        f"({t_s / t_b:.2f}x); first calls (compiling): batched {t_cw:.1f} s for {width} "
-        f"units, calibrate {t_sw:.1f} s for 1 unit" + _lockstep(res_b, width)
+        f"fleet: {n_units} units of 25-32 rows, {nuts}: calibrate_many (default batch "
+        f"{dflt}) {n_units / t_d:.2f} units/s, calibrate loop {n_units / t_s:.2f} units/s "
+        f"({t_s / t_d:.2f}x); first calibrate (compiling) {t_sw:.1f} s"
     )
     ctx.note(
-        "fleet: batched vs serial posterior draws (C, log_identified, sigma_obs) "
+        "fleet: default batch vs serial posterior draws (C, log_identified, sigma_obs) "
         + _same(err, rel)
-        + f"; gate: batched {_gates(res_b)}, serial {_gates(res_s)}"
+        + f"; gate: calibrate_many {_gates(res_d)}, serial {_gates(res_s)}"
     )
     common = {"knob": KNOB, "items": n_units, "error_metric": METRIC, "item": f"unit ({nuts})"}
+    serial_ref = {
+        "reference": "serial calibrate fit of the same unit, same seed",
+        "baseline": "serial loop of lrfcal.calibrate per unit",
+        "baseline_seconds_per_item": t_s / n_units,
+        "series": "in-process",
+    }
     rows = [
         Row(
             **common,
-            setting=f"calibrate_many, batch {width}",
-            seconds_per_item=t_b / n_units,
+            **serial_ref,
+            setting=f"calibrate_many, batch {dflt}",
+            seconds_per_item=t_d / n_units,
             error=err,
-            reference="serial calibrate fit of the same unit, same seed",
-            baseline="serial loop of lrfcal.calibrate per unit",
-            baseline_seconds_per_item=t_s / n_units,
-            series="in-process",
             default=True,
         ),
         Row(
             **common,
+            **serial_ref,
             setting="calibrate loop",
             seconds_per_item=t_s / n_units,
             error=0.0,
-            reference="serial calibrate fit of the same unit, same seed",
-            baseline="serial loop of lrfcal.calibrate per unit",
-            baseline_seconds_per_item=t_s / n_units,
-            series="in-process",
         ),
     ]
-    if ctx.size != "tiny":  # batches of 1: the vmapped program without lockstep
-        first = dict(list(warm.items())[:1])
-        batched(first, batch_size=1)  # compiles the width-1 programs
-        t_1, res_1 = _timed(lambda: batched(units, batch_size=1))
-        err_1, rel_1 = _compare(res_1, res_s)
+    if wide > dflt and ctx.size != "tiny":  # a vmapped batch (30 s to compile)
+        t_cw, _ = _timed(lambda: many(warm, batch_size=wide))  # compiles the batch programs
+        t_b, res_b = _timed(lambda: many(units, batch_size=wide))
+        err_b, rel_b = _compare(res_b, res_s)
         ctx.note(
-            f"fleet: calibrate_many, batch 1: {n_units / t_1:.2f} units/s "
-            f"({t_s / t_1:.2f}x the loop); draws vs serial " + _same(err_1, rel_1)
+            f"fleet: calibrate_many, batch {wide} (vmapped): {n_units / t_b:.2f} units/s "
+            f"({t_s / t_b:.2f}x the loop), first call (compiling) {t_cw:.1f} s; draws vs "
+            "serial " + _same(err_b, rel_b) + _lockstep(res_b, wide)
         )
         rows.append(
             Row(
                 **common,
-                setting="calibrate_many, batch 1",
-                seconds_per_item=t_1 / n_units,
-                error=err_1,
-                reference="serial calibrate fit of the same unit, same seed",
-                baseline="serial loop of lrfcal.calibrate per unit",
-                baseline_seconds_per_item=t_s / n_units,
-                series="in-process",
+                **serial_ref,
+                setting=f"calibrate_many, batch {wide}",
+                seconds_per_item=t_b / n_units,
+                error=err_b,
             )
         )
-        rows += _cluster_rows(ctx, common, units, warm, res_b, t_b, size, n_units)
+    if ctx.size != "tiny":
+        rows += _cluster_rows(ctx, common, units, warm, res_d, t_d, size, n_units)
     return rows
 
 
@@ -255,8 +253,8 @@ def _cluster_rows(ctx, common, units, warm, res_b, t_b, size, n_units) -> list[R
             cluster.close()
         err, rel = _compare(res, res_b)
         ctx.note(
-            f"fleet: {n} worker(s): {n_units / t:.2f} units/s ({t_b / t:.2f}x in-process "
-            f"batched), cluster start {t_start:.1f} s, worker warm-up {t_warm:.1f} s; draws "
+            f"fleet: {n} worker(s): {n_units / t:.2f} units/s ({t_b / t:.2f}x in-process), "
+            f"cluster start {t_start:.1f} s, worker warm-up {t_warm:.1f} s; draws "
             + _same(err, rel)
             + f"; gate {_gates(res)}"
         )
@@ -267,7 +265,7 @@ def _cluster_rows(ctx, common, units, warm, res_b, t_b, size, n_units) -> list[R
                 seconds_per_item=t / n_units,
                 error=err,
                 reference="in-process calibrate_many fit of the same unit, same seed",
-                baseline="in-process calibrate_many (batched)",
+                baseline="in-process calibrate_many (default batch)",
                 baseline_seconds_per_item=t_b / n_units,
                 series="workers",
             )
@@ -279,7 +277,7 @@ def _cluster_rows(ctx, common, units, warm, res_b, t_b, size, n_units) -> list[R
             seconds_per_item=t_b / n_units,
             error=0.0,
             reference="in-process calibrate_many fit of the same unit, same seed",
-            baseline="in-process calibrate_many (batched)",
+            baseline="in-process calibrate_many (default batch)",
             baseline_seconds_per_item=t_b / n_units,
             series="workers",
             default=True,

@@ -115,6 +115,32 @@ def test_padded_map_fit_is_the_unpadded_one(ref):
     )
 
 
+@pytest.mark.slow  # an unpadded NUTS program of its own (~30 s to compile)
+def test_padded_nuts_posterior_is_the_unpadded_one_within_mcse(ref):
+    """The same posterior by NUTS, padded and unpadded, same seed: every posterior mean
+    within 4.5 combined Monte Carlo standard errors (az.mcse).
+
+    Not draw for draw: the two log densities are equal only to 1 ulp (XLA sums 27 and 32
+    values in different orders; the gradient of a batch of chains is bit-identical, that
+    of one point not always), and the step-size search of the warmup, near the
+    leapfrog's stability limit, turns 1 ulp into different chains."""
+    import arviz as az
+
+    scene, priors = ref
+    kw = {"chains": 4, "warmup": 300, "draws": 300, "progress": False}
+    fits = [
+        calibrate(scene, unit_rows(27), priors, seed=0, pad_rows=p, **kw) for p in (True, False)
+    ]
+    stats = []
+    for dt in fits:
+        ds = dt["posterior"].to_dataset()[["log_identified", "alpha_per_km", "sigma_obs"]]
+        stats.append((ds.mean(("chain", "draw")), az.mcse(ds, method="mean")))
+    (ma, sa), (mb, sb) = stats
+    for v in ma.data_vars:
+        z = np.abs(ma[v].values - mb[v].values) / np.hypot(sa[v].values, sb[v].values)
+        assert np.all(z < 4.5), (v, ma[v].values, mb[v].values, z)
+
+
 # ------------------------------------------------------------------ splitting by unit
 def test_split_observations_keeps_file_rows_and_isolates_a_bad_unit(tmp_path):
     df = pd.concat([unit_rows(9, "a"), unit_rows(10, "b")], ignore_index=True)

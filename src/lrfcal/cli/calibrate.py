@@ -213,8 +213,9 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--batch-size",
         type=int_at_least(1),
-        default=8,
-        help="with --by: units run side by side in one compiled program",
+        default=None,
+        help="with --by: units run side by side in one vmapped program (default: 1 on a "
+        "CPU, where that is fastest, 8 on an accelerator)",
     )
     add_cluster_options(p, "with --by: run the batches")
     p.add_argument(

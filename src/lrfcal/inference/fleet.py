@@ -4,8 +4,10 @@ trials) calibrated with the same scene, priors and sampler settings.
 :func:`calibrate_many` pads each unit's rows to bucket sizes
 (:func:`lrfcal.inference.model.bucket_size`), so units whose row counts share a bucket
 share one :class:`~lrfcal.inference.model.Spec` and every compiled program; the units of
-one spec are cut into batches of ``batch_size``, and a NUTS batch runs as one program
-vmapped over its units (:func:`lrfcal.inference.samplers.nuts.run_nuts_batch`). With no
+one spec are cut into batches of ``batch_size``, and a NUTS batch of more than one
+unit runs as one program vmapped over its units
+(:func:`lrfcal.inference.samplers.nuts.run_nuts_batch`; on a CPU the default batch is
+1, each unit run as :func:`lrfcal.calibrate` runs it: see :func:`default_batch`). With no
 ``client`` every batch runs in this process; with a dask.distributed ``Client`` (the
 ``lrfcal[distributed]`` extra) the batches are spread over its workers, and each
 worker returns its units' DataTrees. The batches do not depend on the client, so the
@@ -58,12 +60,28 @@ __all__ = [
     "write_fleet_summary",
     "SUMMARY_COLUMNS",
     "DEFAULT_BATCH",
+    "default_batch",
 ]
 
-#: Units per batch: one vmapped NUTS program runs this many units side by side. A batch
-#: holds batch × chains × (warmup + draws) states in memory, and a dask cluster gets at
-#: least as many tasks as it has workers once a fleet has ``workers × batch`` units.
+#: Units per batch on an accelerator: one vmapped NUTS program runs this many units side
+#: by side. A batch holds batch × chains × (warmup + draws) states in memory, and a dask
+#: cluster gets at least as many tasks as it has workers once a fleet has
+#: ``workers × batch`` units. Not measured on an accelerator (none was at hand).
 DEFAULT_BATCH = 8
+
+
+def default_batch() -> int:
+    """The ``batch_size`` that ``None`` means: 1 on a CPU, where a unit runs alone (the
+    program a ``calibrate`` call runs, shared by every unit of a row bucket), and
+    :data:`DEFAULT_BATCH` on an accelerator. On 2 CPU cores a vmapped batch of 8 ran at
+    0.45-0.64× the units per second of one unit at a time (``python -m benchmarks
+    --knob fleet``): the batch's units wait for its longest trajectory in lockstep
+    (1.34× the leapfrog steps) and a vmapped step costs more than a lone one."""
+    import jax
+
+    return 1 if jax.default_backend() == "cpu" else DEFAULT_BATCH
+
+
 #: What the dask extra is for, in its missing-extra message.
 NEEDED_BY = "fleet calibration on a dask cluster"
 #: The fleet summary's columns: C's median and 90 % equal-tailed interval (the interval
@@ -115,7 +133,7 @@ def _fit_batch(scene: Scene, batch: list, width: int, priors, opts: dict) -> lis
     jax.config.update("jax_enable_x64", True)  # as every lrfcal command (a no-op if set)
     problems = [(unit, _problem(scene, obs, priors, opts)) for unit, obs in batch]
     results: list = []
-    if opts["sampler"] == "nuts":
+    if opts["sampler"] == "nuts" and width > 1:  # a batch of 1 runs as calibrate does
         filled = [p for _, p in problems] + [problems[-1][1]] * (width - len(problems))
         try:
             results = run_nuts_batch(
@@ -170,7 +188,7 @@ def calibrate_many(
     client=None,
     workers: int | None = None,
     by: str = "unit",
-    batch_size: int = DEFAULT_BATCH,
+    batch_size: int | None = None,
     progress: bool = True,
     sampler: str = "nuts",
     likelihood: str = "range",
@@ -203,7 +221,9 @@ def calibrate_many(
         workers: instead of ``client``, start a local cluster of that many worker
             processes for this call (:func:`lrfcal.cluster.dask_client`).
         by: the group column that names the unit, when one table is given.
-        batch_size: units per batch (:data:`DEFAULT_BATCH`).
+        batch_size: units per batch; None (default): :func:`default_batch` (1 on a CPU,
+            :data:`DEFAULT_BATCH` on an accelerator). A batch of 1 runs each unit
+            as :func:`lrfcal.calibrate` does.
         progress: a bar over the units on a terminal.
         sampler, likelihood, ... sampler_kw: as :func:`lrfcal.calibrate`, the same for
             every unit; every unit gets ``seed`` (its posterior is the one a
@@ -220,6 +240,8 @@ def calibrate_many(
     check_options(
         sampler, likelihood, chains, draws, warmup, prior_draws, laplace_draws, sampler_kw
     )
+    if batch_size is None:
+        batch_size = default_batch()
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise OptionError(f"batch_size must be an integer >= 1, got {batch_size!r}")
     priors = as_priors(priors)
