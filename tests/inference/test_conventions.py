@@ -285,3 +285,42 @@ def test_interval_censored_normal_against_mpmath(lo, hi):
         want = float(mp.log(mp.ncdf(hi) - mp.ncdf(lo)))
     got = IntervalCensoredNormal(jnp.zeros(1), 1.0).log_prob(jnp.asarray([[lo, hi]]))
     assert float(got[0]) == pytest.approx(want, rel=1e-13)
+
+
+# ------------------------------------------------------------------ groups as arviz makes them
+@pytest.mark.parametrize(
+    "group", ["posterior", "sample_stats", "log_likelihood", "observed_data", "constant_data"]
+)
+def test_groups_are_built_as_arviz_from_dict_builds_them(group):
+    """posterior._dataset (plain variables, no DataArray per variable) gives the dataset
+    of arviz_base.dict_to_dataset, the function az.from_dict calls per group (the peer):
+    named and unnamed dimensions, given and default coordinates, the log likelihood's
+    event dimensions skipped where a coordinate's length disagrees, the attributes."""
+    import arviz_base
+
+    from lrfcal.inference.posterior import _dataset
+
+    rng = np.random.default_rng(0)
+    sample = () if "data" in group else (2, 5)
+    values = {
+        "a": rng.normal(size=(*sample,)) if sample else rng.normal(size=3),
+        "b": rng.normal(size=(*sample, 3)),
+        "c": rng.normal(size=(*sample, 4, 2)),
+    }
+    if group == "log_likelihood":  # a trailing event axis of length 1, not "extra"'s 2
+        values["d"] = rng.normal(size=(*sample, 4, 1))
+    dims = {"b": ["condition"], "c": ["point"], "d": ["point", "extra"]}
+    coords = {"condition": ["clear", "haze", "mist"], "point": [0, 2, 5, 7], "extra": [0, 1]}
+    want = arviz_base.dict_to_dataset(
+        values,
+        coords=coords,
+        dims=dims,
+        sample_dims=[] if "data" in group else None,
+        skip_event_dims="log_likelihood" in group,
+        check_conventions=False,
+    )
+    got = _dataset(group, values, dims, coords)
+    for ds in (want, got):
+        ds.attrs.pop("created_at")
+    xr.testing.assert_identical(got, want)
+    assert all(list(got[v].dims) == list(want[v].dims) for v in want.variables)

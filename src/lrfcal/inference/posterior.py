@@ -289,17 +289,17 @@ def assemble(
             groups[UNCONSTRAINED_GROUPS[name]] = inner
     if res.stats:
         groups["sample_stats"] = res.stats
-    dt = az.from_dict(groups, dims=ddims, coords=coords, check_conventions=False)
+    attrs = _attrs(problem, res, seed, idx)
+    labels = json.loads(attrs["group_labels"])
+    datasets = {}
+    for name, values in groups.items():
+        datasets[name] = _dataset(name, values, ddims, coords)
     for name, (values, draw_idx) in thinned.items():
-        if not values:
-            continue
-        sub = az.from_dict({name: values}, dims=ddims, coords=coords, check_conventions=False)[
-            name
-        ].to_dataset()
-        sub = sub.assign_coords(draw=np.asarray(draw_idx))
-        dt[name] = xr.DataTree(sub)
-    dt.attrs.update(_attrs(problem, res, seed, idx))
-    dt = describe(dt)
+        if values:
+            ds = _dataset(name, values, ddims, coords)
+            datasets[name] = ds.assign_coords(draw=np.asarray(draw_idx))
+    dt = xr.DataTree.from_dict({k: _described(k, ds, labels) for k, ds in datasets.items()})
+    dt.attrs.update(attrs)
     dt.attrs["gate"] = json.dumps(gate(dt))
     dt.attrs["identifiability"] = json.dumps(identifiability(dt))
     return dt
@@ -396,6 +396,58 @@ def _coordinate_attrs(name: str, labels: dict) -> tuple[str | None, str] | None:
     return None
 
 
+#: The sampling dimensions of every group but the ``*_data`` ones.
+SAMPLE_DIMS = ("chain", "draw")
+
+
+def _dataset(group: str, values: dict, dims: dict, coords: dict) -> xr.Dataset:
+    """One group as arviz's ``from_dict`` makes it: the same dimension names (a dimension
+    without a name is ``<variable>_dim_<i>``), coordinates (``coords``, else 0, 1, ...)
+    and attributes (``arviz_base.make_attrs``), built from plain variables (arviz
+    copies ``coords`` and builds one DataArray per variable: 2.3 ms a group here)."""
+    sample = [] if "data" in group else list(SAMPLE_DIMS)
+    variables, used = {}, {}
+    for name, ary in values.items():
+        ary = np.asarray(ary)
+        given = list(dims.get(name, []))
+        var_dims = [d for d in sample if d not in given] + given
+        if "log_likelihood" in group:  # as arviz's skip_event_dims
+            var_dims = var_dims[: ary.ndim]
+            for i, (dim, size) in enumerate(zip(var_dims, ary.shape, strict=False)):
+                if dim in coords and size != len(coords[dim]):
+                    var_dims = var_dims[:i]
+                    break
+        missing = 0
+        for i, size in enumerate(ary.shape):
+            if i >= len(var_dims):
+                var_dims.append(f"{name}_dim_{missing}")
+                missing += 1
+            dim = var_dims[i]
+            used.setdefault(dim, coords[dim] if dim in coords else np.arange(size))
+        variables[name] = xr.Variable(var_dims, ary)
+    attrs = az.make_attrs(sample_dims=sample)
+    return xr.Dataset(variables, coords={d: used[d] for d in used}, attrs=attrs)
+
+
+def _described(group: str, ds: xr.Dataset, labels: dict) -> xr.Dataset:
+    """A copy of one group with the CF attributes of :func:`describe`."""
+    ds = ds.copy()
+    for name, var in ds.variables.items():
+        if name in ds.coords:
+            found = _coordinate_attrs(str(name), labels)
+        else:
+            found = _variable_attrs(group, str(name), labels)
+        if found is None:
+            continue
+        units, long_name = found
+        if units is not None:
+            var.attrs["units"] = units
+        var.attrs["long_name"] = long_name
+    if group == "observed_data" and "censored_range_m" in ds.data_vars:
+        ds["censored_range_m"].attrs["description"] = CENSORED_MIDPOINT_NOTE
+    return ds
+
+
 def describe(dt: xr.DataTree) -> xr.DataTree:
     """``dt`` with CF attributes: ``units`` (UDUNITS spelling) on every variable and
     coordinate with a unit, ``long_name`` on each, and the note on the observed
@@ -403,21 +455,7 @@ def describe(dt: xr.DataTree) -> xr.DataTree:
     input's variables keep their attributes."""
     labels = json.loads(dt.attrs.get("group_labels", "{}"))
     for group in list(dt.children):
-        ds = dt[group].to_dataset().copy()
-        for name, var in ds.variables.items():
-            if name in ds.coords:
-                found = _coordinate_attrs(str(name), labels)
-            else:
-                found = _variable_attrs(group, str(name), labels)
-            if found is None:
-                continue
-            units, long_name = found
-            if units is not None:
-                var.attrs["units"] = units
-            var.attrs["long_name"] = long_name
-        if group == "observed_data" and "censored_range_m" in ds.data_vars:
-            ds["censored_range_m"].attrs["description"] = CENSORED_MIDPOINT_NOTE
-        dt[group] = xr.DataTree(ds)
+        dt[group] = xr.DataTree(_described(group, dt[group].to_dataset(), labels))
     return dt
 
 
