@@ -90,7 +90,7 @@ def test_one_chain_gate_says_rhat_was_not_checked():
 def test_gate_numbers_are_arviz_numbers(ref_posterior):
     """The gate computes R-hat, bulk/tail ESS and E-BFMI on stacked arrays; the peer is
     arviz's own dataset interface (``arviz_stats.rhat``/``ess``/``bfmi`` on the tree),
-    which must give the same extremes to round-off."""
+    which must give the same extremes (R-hat and ESS bit for bit)."""
     import arviz_stats as az
 
     from lrfcal.inference.diagnostics import _vars, gate
@@ -100,10 +100,103 @@ def test_gate_numbers_are_arviz_numbers(ref_posterior):
     names = _vars(ref_posterior)
     assert "log_identified" in names and len(names) >= 4
     rhat = az.rhat(post[names])
-    assert checks["rhat_max"] == pytest.approx(max(float(rhat[v].max()) for v in names), 1e-12)
+    assert checks["rhat_max"] == max(float(rhat[v].max()) for v in names)  # bit for bit
     for method in ("bulk", "tail"):
         ess = az.ess(post[names], method=method)
         got = checks[f"ess_{method}_min"]
-        assert got == pytest.approx(min(float(ess[v].min()) for v in names), rel=1e-12)
+        assert got == min(float(ess[v].min()) for v in names)
     bf = np.asarray(az.bfmi(ref_posterior)["energy"])
     assert checks["ebfmi_min"] == pytest.approx(float(bf.min()), rel=1e-12)
+
+
+def _ar1(rng, shape, phi):
+    """AR(1) chains x_t = phi x_{t-1} + e_t, shape (chain, draw, entry), phi per entry."""
+    x = np.empty(shape)
+    x[:, 0] = rng.standard_normal((shape[0], shape[2]))
+    for t in range(1, shape[1]):
+        x[:, t] = phi * x[:, t - 1] + rng.standard_normal((shape[0], shape[2]))
+    return x
+
+
+def _draw_sets():
+    rng = np.random.default_rng(20251224)
+    # strong autocorrelation: Geyer's sequence truncates late (lag 50-80) or runs to
+    # the last lags of the split chains (495 of 500)
+    strong = _ar1(rng, (4, 1000, 5), np.array([0.9, 0.97, 0.99, 0.995, -0.7]))
+    iid = rng.standard_normal((4, 1000, 4))
+    rounded = np.round(rng.standard_normal((4, 1000, 3)), 2)  # many exact ties
+    # NUTS rejections: a draw repeats the previous one (30 % of steps, runs of ties)
+    stuck = _ar1(rng, (4, 1000, 3), np.array([0.5, 0.8, 0.95]))
+    repeat = rng.random(stuck.shape) < 0.3
+    for t in range(1, stuck.shape[1]):
+        stuck[:, t] = np.where(repeat[:, t], stuck[:, t - 1], stuck[:, t])
+    mixed = rng.standard_normal((4, 1000, 4))
+    mixed[..., 1] = 2.5  # a constant entry
+    mixed[2, 17, 2] = np.nan  # an entry with one NaN
+    mixed[..., 3] = np.round(mixed[..., 3])  # a handful of distinct values
+    return {
+        "ar1_strong": strong,
+        "independent": iid,
+        "rounded_2_decimals": rounded,
+        "repeated_draws": stuck,
+        "constant_nan_and_coarse": mixed,
+        "2_chains_7_draws": np.round(rng.standard_normal((2, 7, 3)), 1),
+        "3_chains_101_draws": _ar1(rng, (3, 101, 3), np.array([0.3, 0.8, 0.95])),
+        "1_chain": _ar1(rng, (1, 200, 2), np.array([0.6, 0.9])),
+        "3_draws": rng.standard_normal((2, 3, 2)),  # too few draws: NaN
+        # draws that alternate: rho_1 < -1 stops Geyer's sequence at once (tau floor)
+        "alternating": np.arange(400.0).reshape(4, 100, 1) % 2
+        + np.array([0.0, 1e-3]) * rng.standard_normal((4, 100, 2)),
+    }
+
+
+@pytest.mark.parametrize("case", list(_draw_sets()))
+def test_vectorised_rhat_and_ess_are_arviz_stats_bit_for_bit(case):
+    """The gate's own R-hat (rank), bulk and tail ESS, alone and in the gate's one pass
+    (``_sampling_statistics``), equal arviz_stats' per-entry array functions bit for
+    bit (NaN where arviz gives NaN), on every kind of draws the gate meets: the peer is
+    ``arviz_stats.base.array_stats``."""
+    import warnings
+
+    from arviz_stats.base import array_stats
+    from arviz_stats.validate import validate_ci_prob
+
+    from lrfcal.inference.diagnostics import (
+        _ess_bulk,
+        _ess_tail,
+        _rhat_rank,
+        _sampling_statistics,
+    )
+
+    x = _draw_sets()[case]
+    prob = validate_ci_prob(None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # arviz's 0/0 on a constant entry
+        want = {
+            "rhat": array_stats.rhat(x, chain_axis=0, draw_axis=1),
+            "bulk": array_stats.ess(x, chain_axis=0, draw_axis=1, method="bulk"),
+            "tail": array_stats.ess(x, chain_axis=0, draw_axis=1, method="tail", prob=prob),
+        }
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # ours warns of nothing
+        alone = {"rhat": _rhat_rank(x), "bulk": _ess_bulk(x), "tail": _ess_tail(x, prob)}
+        one_pass = dict(zip(want, _sampling_statistics(x, prob), strict=True))
+    for got in (alone, one_pass):
+        for k in want:
+            assert got[k].shape == np.shape(want[k])
+            np.testing.assert_array_equal(got[k], np.asarray(want[k]), err_msg=f"{case}: {k}")
+
+
+def test_ess_batches_change_no_bit(monkeypatch):
+    """The ESS runs its FFTs in batches of entries (memory); batches of 2 series give
+    arviz_stats' numbers too."""
+    from arviz_stats.base import array_stats
+
+    from lrfcal.inference import diagnostics
+
+    x = np.concatenate([_draw_sets()[k] for k in ("ar1_strong", "repeated_draws")], axis=2)
+    monkeypatch.setattr(diagnostics, "_ESS_BATCH", 2)
+    _, bulk, tail = diagnostics._sampling_statistics(x, 0.89)
+    np.testing.assert_array_equal(bulk, array_stats.ess(x, chain_axis=0, draw_axis=1))
+    want = array_stats.ess(x, chain_axis=0, draw_axis=1, method="tail", prob=0.89)
+    np.testing.assert_array_equal(tail, want)
