@@ -298,7 +298,7 @@ def assemble(
         if values:
             ds = _dataset(name, values, ddims, coords)
             datasets[name] = ds.assign_coords(draw=np.asarray(draw_idx))
-    dt = xr.DataTree.from_dict({k: _described(k, ds, labels) for k, ds in datasets.items()})
+    dt = xr.DataTree.from_dict({k: _described(k, ds, labels, False) for k, ds in datasets.items()})
     dt.attrs.update(attrs)
     dt.attrs["gate"] = json.dumps(gate(dt))
     dt.attrs["identifiability"] = json.dumps(identifiability(dt))
@@ -429,9 +429,10 @@ def _dataset(group: str, values: dict, dims: dict, coords: dict) -> xr.Dataset:
     return xr.Dataset(variables, coords={d: used[d] for d in used}, attrs=attrs)
 
 
-def _described(group: str, ds: xr.Dataset, labels: dict) -> xr.Dataset:
-    """A copy of one group with the CF attributes of :func:`describe`."""
-    ds = ds.copy()
+def _described(group: str, ds: xr.Dataset, labels: dict, copy: bool = True) -> xr.Dataset:
+    """One group with the CF attributes of :func:`describe` (a copy unless ``copy`` is
+    False: a dataset :func:`assemble` has just made is given its attributes in place)."""
+    ds = ds.copy() if copy else ds
     for name, var in ds.variables.items():
         if name in ds.coords:
             found = _coordinate_attrs(str(name), labels)
