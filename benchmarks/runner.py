@@ -210,7 +210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "jax" not in sys.modules:  # parallel NUTS chains on CPU need host devices
         flags = os.environ.get("XLA_FLAGS", "")
         if "host_platform_device_count" not in flags:
-            os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=4"
+            n = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 4)
+            os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}"
     try:
         run(size, args.out, args.knob)
     except BenchError as e:

@@ -28,9 +28,21 @@ def quiet_xla() -> None:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", XLA_LOG_LEVEL)
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask, else the CPU count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity call on this platform
+        return max(1, os.cpu_count() or 1)
+
+
 def setup_jax(devices: int = 1) -> None:
-    # Before the JAX backend starts: host devices for parallel chains, and float64.
+    """Before the JAX backend starts: host devices for parallel chains (``devices``, at
+    most :func:`usable_cores`: more devices than cores only share the cores; a warm
+    calibration of reference problem (a), 4 chains on 2 cores, took 0.29-0.34 s on 2
+    host devices and 0.35-0.39 s on 4), float64, the persistent compile cache."""
     quiet_xla()  # main() calls it before JAX loads; here for a caller without main()
+    devices = min(devices, usable_cores())
     if devices > 1:
         import numpyro
 
