@@ -378,3 +378,23 @@ def test_help_version_and_a_usage_error_do_not_load_jax():
     )
     last = proc.stderr.strip().splitlines()[-1]
     assert last == "[0, 0, 0, 2] []", proc.stderr
+
+
+def test_setup_jax_starts_no_more_host_devices_than_usable_cores(monkeypatch):
+    """More host devices than cores only share the cores (docs: 4 devices on 2 cores were
+    slower than 2), so ``setup_jax(devices=N)`` asks for min(N, usable cores)."""
+    import numpyro
+
+    from lrfcal.cli import common
+
+    seen = []
+    monkeypatch.setattr(numpyro, "set_host_device_count", seen.append)
+    monkeypatch.setattr(common, "persistent_compile_cache", lambda jax: None)
+    monkeypatch.setattr(common, "usable_cores", lambda: 2)
+    common.setup_jax(devices=4)
+    common.setup_jax(devices=1)
+    assert seen == [2]
+    monkeypatch.undo()
+    import os
+
+    assert 1 <= common.usable_cores() <= (os.cpu_count() or 1)

@@ -15,7 +15,7 @@ from conftest import DATA, MODELS
 import lrfcal
 from lrfcal.errors import LrfcalError, ObservationError
 from lrfcal.inference.calibrate import calibrate
-from lrfcal.inference.fleet import SUMMARY_COLUMNS, calibrate_many, fleet_summary
+from lrfcal.inference.fleet import SUMMARY_COLUMNS, calibrate_many, default_batch, fleet_summary
 from lrfcal.inference.model import BUCKET_MIN, bucket_size, build_problem, noise_scaled
 from lrfcal.inference.observations import load_observations, split_observations
 from lrfcal.inference.pointwise import pointwise
@@ -157,19 +157,26 @@ def test_split_observations_keeps_file_rows_and_isolates_a_bad_unit(tmp_path):
 
 
 # ------------------------------------------------------------------ calibrate_many
-def test_calibrate_many_is_each_unit_alone_and_reports_a_bad_unit(ref):
-    """Three units of one bucket run as one batch; each posterior is the one its own
-    calibrate call gives (same seed), and a unit with a bad row gets its error."""
+@pytest.mark.parametrize("batch_size", [None, 3])
+def test_calibrate_many_is_each_unit_alone_and_reports_a_bad_unit(ref, batch_size):
+    """Three units of one bucket, one at a time (the default on a CPU) or as one vmapped
+    batch; each posterior is the one its own calibrate call gives (same seed: bit for
+    bit alone, to round-off in a batch), and a unit with a bad row gets its error."""
     scene, priors = ref
     bad = unit_rows(28)
     bad.loc[3, "max_range_m"] = -5.0
     units = {"u27": unit_rows(27), "u30": unit_rows(30), "u31": unit_rows(31), "bad": bad}
-    res = calibrate_many(scene, units, priors, seed=0, **TINY)
+    res = calibrate_many(scene, units, priors, seed=0, batch_size=batch_size, **TINY)
     assert list(res) == ["u27", "u30", "u31", "bad"]
     assert isinstance(res["bad"], LrfcalError)
     alone = calibrate(scene, units["u30"], priors, seed=0, **TINY)
     for v in ("C", "log_identified", "sigma_obs"):
-        np.testing.assert_allclose(res["u30"]["posterior"][v], alone["posterior"][v], rtol=1e-9)
+        got, want = res["u30"]["posterior"][v], alone["posterior"][v]
+        if batch_size is None:
+            assert default_batch() == 1  # the tests run on the CPU
+            np.testing.assert_array_equal(got, want)
+        else:
+            np.testing.assert_allclose(got, want, rtol=1e-9)
     assert res["u30"]["log_likelihood"].sizes["point"] == 30
     rows = fleet_summary(res)
     assert [r["unit"] for r in rows] == list(units) and set(rows[0]) == set(SUMMARY_COLUMNS)
