@@ -395,6 +395,4 @@ def test_setup_jax_starts_no_more_host_devices_than_usable_cores(monkeypatch):
     common.setup_jax(devices=1)
     assert seen == [2]
     monkeypatch.undo()
-    import os
-
     assert 1 <= common.usable_cores() <= (os.cpu_count() or 1)
