@@ -55,6 +55,9 @@ def test_fleet_options_need_by(tmp_path, capsys):
     argv = ["calibrate", str(SCENE), str(REF_A), "--out", str(tmp_path / "p.nc")]
     assert main([*argv, "--workers", "2"]) == 2
     assert "--workers: only with --by" in capsys.readouterr().err
+    assert main([*argv, "--batch-size", "2"]) == 2  # was ignored without --by
+    assert "--batch-size: only with --by" in capsys.readouterr().err
+    assert not (tmp_path / "p.nc").exists()
 
 
 @pytest.mark.parametrize("command", ["calibrate", "map"])

@@ -40,9 +40,14 @@ def run(args) -> int:
 
     if chains is not None and chains > MAX_CHAINS:
         raise UserError(f"--chains: at most {MAX_CHAINS}, got {chains}")
-    if args.by is None and (args.workers is not None or args.scheduler is not None):
-        used = "--workers" if args.workers is not None else "--scheduler"
-        raise UserError(f"{used}: only with --by (a fleet of units)")
+    fleet_only = {
+        "--workers": args.workers,
+        "--scheduler": args.scheduler,
+        "--batch-size": args.batch_size,
+    }
+    used = [name for name, value in fleet_only.items() if value is not None]
+    if args.by is None and used:
+        raise UserError(f"{used[0]}: only with --by (a fleet of units)")
     setup_jax(devices=(chains or DEFAULT_CHAINS) if args.sampler == "nuts" else 1)
     if args.by is not None:
         return run_fleet(args)
