@@ -89,3 +89,20 @@ def test_a_bad_by_column_or_clashing_unit_files_are_refused_before_any_work(tmp_
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and err.startswith("error: --by unit: units 'a/b' and 'a_b'")
     assert not list((tmp_path / "f").glob("*.nc"))
+
+
+def test_a_fleet_table_without_by_says_its_units_are_calibrated_together(tmp_path, capsys):
+    """A table with a unit column given without --by is one system (the column is in no
+    prior): a note on stderr says so and names --by; the condition column gets none."""
+    base = pd.read_csv(REF_A, comment="#")
+    fleet = pd.concat([base.assign(unit="U1"), base.assign(unit="U2")], ignore_index=True)
+    data = tmp_path / "fleet.csv"
+    fleet.to_csv(data, index=False)
+    argv = ["calibrate", str(SCENE), str(data), "--priors", str(PRIORS), "--sampler", "map"]
+    assert main([*argv, "--out", str(tmp_path / "p.nc")]) == 0
+    notes = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("note:")]
+    assert notes == [
+        f"note: {data}: column 'unit' (2 labels) is in no prior: its rows are calibrated "
+        "together as one system (--by unit calibrates each label on its own; a prior with "
+        'per = "unit" gives each its own value)'
+    ]

@@ -66,6 +66,7 @@ def run(args) -> int:
         f"likelihood {args.likelihood}",
         file=sys.stderr,
     )
+    _note_unused_groups(obs, priors)
     dt = calibrate(scene, obs, priors, progress=progress_on(args), **_sampler_options(args))
     write_posterior(dt, args.out)
     print(format_report(dt))
@@ -76,6 +77,22 @@ def run(args) -> int:
         print("error: diagnostics gate failed (--strict)", file=sys.stderr)
         return 1
     return 0
+
+
+def _note_unused_groups(obs, priors) -> None:
+    """One stderr line per group column (other than ``condition``) with several labels
+    that no prior is given per: its rows are calibrated together, as one system, which a
+    fleet table passed without ``--by`` is not meant to be."""
+    per = {p.per for p in (priors or {}).values()}
+    for col, (_codes, labels) in obs.groups.items():
+        if col != "condition" and col not in per and len(labels) > 1:
+            print(
+                f"note: {obs.path}: column {col!r} ({len(labels)} labels) is in no prior: "
+                f"its rows are calibrated together as one system (--by {col} calibrates "
+                "each label on its own; a prior with per = "
+                f'"{col}" gives each its own value)',
+                file=sys.stderr,
+            )
 
 
 def _sampler_options(args) -> dict:
