@@ -70,8 +70,12 @@ def check_platform(jax) -> None:
         ) from None
 
 
-#: Programs that take longer than this to compile are kept in the persistent cache.
-COMPILE_CACHE_MIN_SECONDS = 1.0
+#: Programs that take longer than this to compile are kept in the persistent cache: 0,
+#: every one. With JAX's 1 s, the ~26 small programs of a calibration (0.1 s each) were
+#: compiled again by every process; a fresh ``lrfcal calibrate`` with the cache kept took
+#: 12.8-14.4 s at 1 s and 7.4-10.2 s at 0 (``python -m benchmarks --knob cold_start``,
+#: reference problem (a), 2 cores, load about 1).
+COMPILE_CACHE_MIN_SECONDS = 0.0
 
 
 def persistent_compile_cache(jax) -> None:
