@@ -21,6 +21,7 @@ from pathlib import Path
 from lrfcal.errors import OutputWriteError
 
 __all__ = [
+    "set_cf_attributes",
     "atomic_write",
     "atomic_text",
     "atomic_bytes",
@@ -47,6 +48,20 @@ SYSTEM_WRITE_ERRORS = frozenset(
         errno.EIO,  # input/output error
     }
 )
+
+
+def set_cf_attributes(ds, lookup: Callable[[str, bool], tuple | None]) -> None:
+    """Give every variable and coordinate of the xarray Dataset ``ds``, in place, the CF
+    ``units`` (when not None) and ``long_name`` that ``lookup(name, is_coordinate)``
+    returns as ``(units, long_name)``; one it returns None for is left as it is."""
+    for name, var in ds.variables.items():
+        found = lookup(str(name), name in ds.coords)
+        if found is None:
+            continue
+        units, long_name = found
+        if units is not None:
+            var.attrs["units"] = units
+        var.attrs["long_name"] = long_name
 
 
 def _umask() -> int:

@@ -152,7 +152,7 @@ def _draw_sets():
 
 @pytest.mark.parametrize("case", list(_draw_sets()))
 def test_vectorised_rhat_and_ess_are_arviz_stats_bit_for_bit(case):
-    """The gate's own R-hat (rank), bulk and tail ESS, alone and in the gate's one pass
+    """The gate's own R-hat (rank), bulk and tail ESS, computed in one pass
     (``_sampling_statistics``), equal arviz_stats' per-entry array functions bit for
     bit (NaN where arviz gives NaN), on every kind of draws the gate meets: the peer is
     ``arviz_stats.base.array_stats``."""
@@ -161,12 +161,7 @@ def test_vectorised_rhat_and_ess_are_arviz_stats_bit_for_bit(case):
     from arviz_stats.base import array_stats
     from arviz_stats.validate import validate_ci_prob
 
-    from lrfcal.inference.diagnostics import (
-        _ess_bulk,
-        _ess_tail,
-        _rhat_rank,
-        _sampling_statistics,
-    )
+    from lrfcal.inference.diagnostics import _sampling_statistics
 
     x = _draw_sets()[case]
     prob = validate_ci_prob(None)
@@ -179,12 +174,10 @@ def test_vectorised_rhat_and_ess_are_arviz_stats_bit_for_bit(case):
         }
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # ours warns of nothing
-        alone = {"rhat": _rhat_rank(x), "bulk": _ess_bulk(x), "tail": _ess_tail(x, prob)}
-        one_pass = dict(zip(want, _sampling_statistics(x, prob), strict=True))
-    for got in (alone, one_pass):
-        for k in want:
-            assert got[k].shape == np.shape(want[k])
-            np.testing.assert_array_equal(got[k], np.asarray(want[k]), err_msg=f"{case}: {k}")
+        got = dict(zip(want, _sampling_statistics(x, prob), strict=True))
+    for k in want:
+        assert got[k].shape == np.shape(want[k])
+        np.testing.assert_array_equal(got[k], np.asarray(want[k]), err_msg=f"{case}: {k}")
 
 
 def test_ess_batches_change_no_bit(monkeypatch):

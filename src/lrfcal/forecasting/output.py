@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from lrfcal._io import atomic_netcdf
+from lrfcal._io import atomic_netcdf, set_cf_attributes
 from lrfcal.errors import ForecastError, SceneError
 from lrfcal.physics.rmax import Status
 from lrfcal.scene.fields import RANGE_UNITS, field_units
@@ -71,14 +71,7 @@ def cf_attributes(ds: xr.Dataset) -> xr.Dataset:
     ``long_name`` on each; a swept or scalar override takes its scene field's unit, and
     ``status`` its codes as ``flag_values`` / ``flag_meanings``."""
     out = ds.copy()
-    for name, var in out.variables.items():
-        found = FORECAST_ATTRS.get(str(name)) or _override_attrs(str(name))
-        if found is None:
-            continue
-        units, long_name = found
-        if units is not None:
-            var.attrs["units"] = units
-        var.attrs["long_name"] = long_name
+    set_cf_attributes(out, lambda name, _coord: FORECAST_ATTRS.get(name) or _override_attrs(name))
     if "status" in out.variables:
         out["status"].attrs["flag_values"] = np.array([int(s) for s in Status], np.int32)
         out["status"].attrs["flag_meanings"] = " ".join(s.name.lower() for s in Status)

@@ -253,45 +253,11 @@ def _tail_min(ess: np.ndarray) -> np.ndarray:
     return np.where(high < low, high, low)
 
 
-def _rhat_rank(ary) -> np.ndarray:
-    """Rank-normalised split R-hat, max of bulk and folded (``array_stats.rhat``, method
-    "rank") of each entry of a (chain, draw, *entry) array."""
-    x, shape = _entries(ary)
-    ok = _valid(x, min_chains=2)
-    if ok is None:
-        return np.full(shape, np.nan)
-    split = _split(np.where(ok[:, None, None], x, 0.0))
-    z, s = _z_scale(split)
-    return np.where(ok, _rhat_from(split, z, s), np.nan).reshape(shape)
-
-
-def _ess_bulk(ary) -> np.ndarray:
-    """Bulk ESS (``array_stats.ess``, method "bulk") of each entry of a (chain, draw,
-    *entry) array: the ESS of the rank-normalised split chains."""
-    x, shape = _entries(ary)
-    ok = _valid(x, min_chains=1)
-    if ok is None:
-        return np.full(shape, np.nan)
-    z = _z_scale(_split(np.where(ok[:, None, None], x, 0.0)))[0]
-    return np.where(ok, _ess_core(z), np.nan).reshape(shape)
-
-
-def _ess_tail(ary, prob: float) -> np.ndarray:
-    """Tail ESS (``array_stats.ess``, method "tail", ``prob``) of each entry of a
-    (chain, draw, *entry) array: the smaller ESS of the split-chain indicators
-    draw <= q at the (1 - prob) and prob quantiles."""
-    x, shape = _entries(ary)
-    ok = _valid(x, min_chains=1)
-    if ok is None:
-        return np.full(shape, np.nan)
-    ess = _ess_core(_tail_indicators(np.where(ok[:, None, None], x, 0.0), prob))
-    return np.where(ok, _tail_min(ess), np.nan).reshape(shape)
-
-
 def _sampling_statistics(ary, prob: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(:func:`_rhat_rank`, :func:`_ess_bulk`, :func:`_ess_tail` with ``prob``) of a
-    (chain, draw, entry) array in one pass: the bulk ranking is shared by R-hat and
-    bulk ESS, and the three ESS run as one batch."""
+    """(rank-normalised split R-hat, the max of bulk and folded; bulk ESS; tail ESS at
+    ``prob``) of each entry of a (chain, draw, entry) array, as arviz_stats'
+    ``array_stats.rhat`` / ``ess(method="bulk" | "tail")`` give them, in one pass: the
+    bulk ranking is shared by R-hat and bulk ESS, and the three ESS run as one batch."""
     x, shape = _entries(ary)
     ok = _valid(x, min_chains=1)
     if ok is None:

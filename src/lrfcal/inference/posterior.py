@@ -35,7 +35,7 @@ import jax
 import numpy as np
 import xarray as xr
 
-from lrfcal._io import atomic_netcdf
+from lrfcal._io import atomic_netcdf, set_cf_attributes
 from lrfcal.inference.diagnostics import gate, identifiability
 from lrfcal.inference.model import Problem, identified_dim, pooled_coordinate
 from lrfcal.inference.observations import (
@@ -433,17 +433,12 @@ def _described(group: str, ds: xr.Dataset, labels: dict, copy: bool = True) -> x
     """One group with the CF attributes of :func:`describe` (a copy unless ``copy`` is
     False: a dataset :func:`assemble` has just made is given its attributes in place)."""
     ds = ds.copy() if copy else ds
-    for name, var in ds.variables.items():
-        if name in ds.coords:
-            found = _coordinate_attrs(str(name), labels)
-        else:
-            found = _variable_attrs(group, str(name), labels)
-        if found is None:
-            continue
-        units, long_name = found
-        if units is not None:
-            var.attrs["units"] = units
-        var.attrs["long_name"] = long_name
+    set_cf_attributes(
+        ds,
+        lambda name, coord: (
+            _coordinate_attrs(name, labels) if coord else _variable_attrs(group, name, labels)
+        ),
+    )
     if group == "observed_data" and "censored_range_m" in ds.data_vars:
         ds["censored_range_m"].attrs["description"] = CENSORED_MIDPOINT_NOTE
     return ds

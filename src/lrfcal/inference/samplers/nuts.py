@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, PartitionSpec
 
 from lrfcal.errors import SamplerError
 from lrfcal.inference.model import SHEAR_PARAMETER, Problem, Spec, model
@@ -43,15 +43,6 @@ def _chain_devices(chains: int) -> int:
     """As many local devices as divide the chain count (each runs chains/n chains)."""
     n_local = len(jax.local_devices())
     return max(k for k in range(1, min(n_local, chains) + 1) if chains % k == 0)
-
-
-def _placed(data, n_dev: int):
-    """``data`` copied once to the ``n_dev`` devices the chains run on (replicated, the
-    sharding the sampling programs take it in), so that the 20 segments do not each put
-    it there again (a few ms of a warm calibration of reference problem (a) on 4 host
-    devices, within the call-to-call noise)."""
-    mesh = Mesh(np.array(jax.local_devices()[:n_dev]), ("chain",))
-    return jax.device_put(data, NamedSharding(mesh, PartitionSpec()))
 
 
 def _over_chains(fn, n_dev: int, method: str):
@@ -364,7 +355,6 @@ def run_nuts(
     init, segment = _nuts_program(spec, *run.program_args)
     keys = jax.random.split(jax.random.PRNGKey(seed), chains)
     x_inits = jnp.broadcast_to(x_init, (chains,) + x_init.shape)
-    data = _placed(data, run.program_args[5])
     states = init(keys, x_inits, data)
     recs = _run_segments(
         segment, states, data, run.n_seg, chains, run.seg_len, progress, warmup + draws
