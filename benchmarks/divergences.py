@@ -1,6 +1,6 @@
 """Divergent transitions of NUTS at its defaults (4 chains, 500 + 1000, dense mass,
 target_accept 0.9, MAP start) on the bundled calibration problems and on new data of
-reference problem (c)'s shape, per seed; where the sampler shears the ridge by α
+their shapes, per seed; where the sampler shears the ridge by α
 (``lrfcal.inference.model.sheared``), also the same runs in the unsheared coordinates
 (the data without ``ridge_shear``), side by side.
 
@@ -8,9 +8,12 @@ reference problem (c)'s shape, per seed; where the sampler shears the ridge by �
 
 Problems: ``ref_a``, ``ref_b``, ``table1``, ``ref_c`` with their bundled priors;
 ``ref_c_alpha_free`` (its rows under the scene's default priors: α free);
-``new_c`` and ``new_c_alpha_free`` (trial rows at (c)'s ranges and shots, simulated
-with ``lrfcal.simulate`` at seed 100 + s from (c)'s true values). Prints a markdown
-table and the load average.
+``new_a``, ``new_b``, ``new_c`` and ``new_c_alpha_free`` (rows of the reference
+problem's shape, simulated with ``lrfcal.simulate`` at seed 100 + s from its true values:
+the same point and censored rows per condition at its true α, or trial rows at its
+ranges and shots); ``trials``, a trials set of 27 point rows (reference problem (a)'s
+three conditions × three plate radii, :func:`_trials_rows`) under (a)'s priors. Prints
+a markdown table and the load average.
 """
 
 from __future__ import annotations
@@ -20,7 +23,79 @@ import dataclasses
 import os
 import time
 
-PROBLEMS = ("ref_a", "ref_b", "table1", "ref_c", "ref_c_alpha_free", "new_c", "new_c_alpha_free")
+PROBLEMS = (
+    "ref_a",
+    "ref_b",
+    "table1",
+    "ref_c",
+    "ref_c_alpha_free",
+    "new_a",
+    "new_b",
+    "new_c",
+    "new_c_alpha_free",
+    "trials",
+)
+
+#: The plate radii [m] of the ``trials`` problem's rows (the NATO plate is 1.15 m).
+TRIAL_RADII = (0.6, 1.15, 2.0)
+
+
+def _trials_rows(ex, seed: int) -> list[dict]:
+    """A trials set of 27 point rows: reference problem (a)'s three conditions (its true
+    α) × :data:`TRIAL_RADII` (column ``target.radius_m``) × 3 rows, simulated with
+    ``lrfcal.simulate`` at seed ``seed`` from (a)'s true values."""
+    from lrfcal.inference.simulate import simulate
+    from lrfcal.scene.scene import with_params
+
+    truth = {k: ex.truth[k] for k in ("C", "rho", "cos_phi")}
+    rows = []
+    for radius in TRIAL_RADII:
+        drawn, _ = simulate(
+            with_params(ex.scene, **{"target.radius_m": radius}),
+            3,
+            seed=seed,
+            sigma_obs=float(ex.truth["sigma_obs"]),
+            conditions=list(ex.truth["alpha_per_km"].items()),
+            truth=truth,
+        )
+        rows += [dict(r, **{"target.radius_m": radius}) for r in drawn]
+    return rows
+
+
+def _new_rows(ex, seed: int) -> list[dict]:
+    """Rows of reference problem ``ex``'s shape, drawn anew with ``lrfcal.simulate`` at
+    seed ``seed`` from its true values: point and censored rows per condition as many
+    as the bundled file has, at its true α per condition; trial rows at its ranges and
+    shots."""
+    import pandas as pd
+
+    from lrfcal.inference.simulate import simulate
+
+    table = pd.read_csv(ex.paths["data"], comment="#")
+    truth = {k: v for k, v in (ex.truth or {}).items() if k in ("C", "rho", "cos_phi")}
+    if "range_m" in table:
+        rows, _ = simulate(
+            ex.scene,
+            0,
+            seed=seed,
+            trials=[float(r) for r in table["range_m"]],
+            shots=int(table["shots"].iloc[0]),
+            truth=truth,
+        )
+        return rows
+    alphas = ex.truth["alpha_per_km"]
+    first = table[table["condition"] == next(iter(alphas))]
+    censored = int(first["range_lo_m"].notna().sum()) if "range_lo_m" in table else 0
+    rows, _ = simulate(
+        ex.scene,
+        len(first) - censored,
+        seed=seed,
+        sigma_obs=float(ex.truth["sigma_obs"]),
+        conditions=list(alphas.items()),
+        censored=censored,
+        truth=truth,
+    )
+    return rows
 
 
 def _problem(name: str, seed: int):
@@ -30,24 +105,15 @@ def _problem(name: str, seed: int):
     import lrfcal
     from lrfcal.examples import load
     from lrfcal.inference.model import build_problem
-    from lrfcal.inference.simulate import simulate
 
     base = name.removesuffix("_alpha_free")
-    ex = load("ref_c" if base == "new_c" else base)
+    ex = load("ref_a" if base == "trials" else base.replace("new_", "ref_"))
     priors = None if name.endswith("_alpha_free") else ex.priors
     obs = ex.observations
-    if base == "new_c":
-        table = pd.read_csv(ex.paths["data"], comment="#")
-        truth = {k: v for k, v in (ex.truth or {}).items() if k in ("C", "rho", "cos_phi")}
-        rows, _ = simulate(
-            ex.scene,
-            0,
-            seed=100 + seed,
-            trials=[float(r) for r in table["range_m"]],
-            shots=int(table["shots"].iloc[0]),
-            truth=truth,
-        )
-        obs = lrfcal.load_observations(pd.DataFrame(rows))
+    if base.startswith("new_"):
+        obs = lrfcal.load_observations(pd.DataFrame(_new_rows(ex, 100 + seed)))
+    elif base == "trials":
+        obs = lrfcal.load_observations(pd.DataFrame(_trials_rows(ex, 100 + seed)))
     return build_problem(ex.scene, obs, priors, pad_rows=True)
 
 

@@ -9,6 +9,7 @@ in the neck. Scaling the product coordinate by (σ/σ_ref)^g removes most of it.
 """
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -20,9 +21,16 @@ from numpyro import handlers
 
 import lrfcal
 from lrfcal.examples import load
-from lrfcal.inference.model import NOISE_SCALE_OFF, SHEAR_MARGIN, build_problem, model, sheared
+from lrfcal.inference.model import (
+    NOISE_SCALE_OFF,
+    SHEAR_MARGIN,
+    build_problem,
+    model,
+    shear_coordinate,
+    sheared,
+)
 from lrfcal.inference.observations import load_observations
-from lrfcal.inference.priors import load_priors
+from lrfcal.inference.priors import load_priors, parse_priors
 from lrfcal.inference.samplers.core import density
 from lrfcal.inference.samplers.nuts import run_nuts
 
@@ -131,16 +139,23 @@ def _logit_interval(lo: float, hi: float, v: float) -> float:
     return float(np.log(u) - np.log1p(-u))
 
 
+def _softplus_inverse(v: float) -> float:
+    return float(np.log(np.expm1(v)))
+
+
 def test_the_shear_is_the_same_posterior(problem_c_alpha_free):
-    """Identity: with shear (b, α_m, κ_m), the coordinate s gives the same parameters as
-    t0 = s + g(α) does unsheared, g(α) = T(κ_m + b(α − α_m)) − T(κ_m) with T the inverse
-    of the product's interval map, and the log density is the same (the map
-    (s, α) -> (t0, α) is triangular with unit diagonal: log-Jacobian 0). T is written out
-    here from the priors' supports, not taken from the model."""
+    """Identity: with shear (b, α_m, κ_m), the coordinates (s, y) give the same parameters
+    as (t0, log α) do unsheared, with t0 = s + g(α), g(α) = T(κ_m + b(α − α_m)) − T(κ_m)
+    (T the inverse of the product's interval map) and α = α_m·softplus(y); the log
+    densities differ by exactly the log-Jacobians of α's two maps, log(α_m·sigmoid(y))
+    against log α (the map (s, α) -> (t0, α) is triangular with unit diagonal:
+    log-Jacobian 0). T and the maps are written out here from the priors' supports, not
+    taken from the model."""
     p = problem_c_alpha_free
     lo = sum(np.log(p.spec.prior[k].support[0]) for k in p.spec.ridge)
     hi = sum(np.log(p.spec.prior[k].support[1]) for k in p.spec.ridge)
     assert np.isfinite(lo) and np.isfinite(hi)
+    assert p.spec.prior["alpha_per_km"].support == (0.0, np.inf)
     d = density(p.spec, p.data)
     names = ("C", "rho", "cos_phi", "alpha_per_km", "log_identified")
 
@@ -157,36 +172,86 @@ def test_the_shear_is_the_same_posterior(problem_c_alpha_free):
     off = jnp.zeros(3)
     for alpha in (0.04, 0.1, 0.2, 0.3):  # the posterior's range of α (1 % to 99 %)
         z = d.unravel(jnp.asarray(0.5 * rng.normal(size=d.x0.shape)))
-        z["alpha_per_km"] = jnp.asarray(np.log(alpha))  # a lognormal prior: α = exp(x_α)
-        x = ravel_pytree(z)[0]
+        y = _softplus_inverse(alpha / alpha_m)
+        z["ridge_t_alpha_per_km"] = jnp.asarray(y)
         line = float(np.clip(kappa_m + b * (alpha - alpha_m), lo, hi))
         assert lo + SHEAR_MARGIN * (hi - lo) < line < hi - SHEAR_MARGIN * (hi - lo)
         g = _logit_interval(lo, hi, line) - _logit_interval(lo, hi, kappa_m)
-        z_off = dict(z, ridge_t_log_product=z["ridge_t_log_product"] + g)
-        a = values({**z, "alpha_per_km": alpha}, on)  # substitute takes α itself
-        c = values({**z_off, "alpha_per_km": alpha}, off)
+        z_off = dict(
+            z,
+            ridge_t_log_product=z["ridge_t_log_product"] + g,
+            ridge_t_alpha_per_km=jnp.asarray(np.log(alpha)),
+        )
+        a, c = values(z, on), values(z_off, off)
         for n in names:
             assert float(a[n]) == pytest.approx(float(c[n]), rel=1e-11), n
-        lp_on = float(d.logp(x, dict(p.data, ridge_shear=on)))
+        assert float(a["alpha_per_km"]) == pytest.approx(alpha, rel=1e-13)
+        lp_on = float(d.logp(ravel_pytree(z)[0], dict(p.data, ridge_shear=on)))
         lp_off = float(d.logp(ravel_pytree(z_off)[0], dict(p.data, ridge_shear=off)))
-        assert lp_on == pytest.approx(lp_off, rel=1e-11)
+        jac = np.log(alpha_m) - np.log1p(np.exp(-y)) - np.log(alpha)
+        assert lp_on == pytest.approx(lp_off + jac, rel=1e-11)
 
 
 def test_the_shear_removes_the_divergences_of_trial_rows_with_alpha_free(problem_c_alpha_free):
     """Reference problem (c) with α free: NUTS at its defaults (4 chains, 500 + 1000),
     seeds 0-9, with the shear fitted at the MAP against the same runs in the unsheared
     coordinates (the data without ``ridge_shear``). The peer is the unsheared sampler of
-    the same posterior, run here: the shear must remove at least nine in ten of its
-    divergent transitions (measured: 294 unsheared, 5 sheared, in 40 000 draws)."""
+    the same posterior, run here: its curved ridge diverges (measured: 294 divergent
+    transitions in 40 000 draws), the sheared coordinates with α on its softplus scale
+    must not diverge at any seed (a divergence is an energy error above 1000, which a
+    smooth density within the leapfrog's stability bound never gives)."""
     p = problem_c_alpha_free
     plain = dataclasses.replace(p, data={k: v for k, v in p.data.items() if k != "ridge_shear"})
 
-    def count(problem):
-        return sum(
+    def counts(problem):
+        return [
             int(run_nuts(problem, seed=s, progress=False).stats["diverging"].sum())
             for s in range(10)
-        )
+        ]
 
-    unsheared, shear = count(plain), count(p)
-    assert unsheared >= 50  # the curved ridge is there to straighten
-    assert shear <= unsheared / 10
+    assert sum(counts(plain)) >= 50  # the curved ridge is there to straighten
+    assert counts(p) == [0] * 10
+
+
+def test_reference_c_with_alpha_free_passes_the_gate_at_its_defaults():
+    """The command a user runs first on the trial rows, ``lrfcal calibrate
+    models/kruapech2010.toml data/ref_c_kruapech_trials.csv`` with no priors (α free, the
+    ridge sheared), at every default (seed 0): no divergent transition, and the gate
+    passes. Its one divergence there ran into the end of the ridge at high α, where on
+    log α the density falls as exp(exp(log α)); α's softplus scale
+    (``sample_shear_parameter``) is what removed it."""
+    dt = lrfcal.calibrate(
+        lrfcal.load_scene(MODELS / "kruapech2010.toml"),
+        DATA / "ref_c_kruapech_trials.csv",
+        progress=False,
+    )
+    assert int(dt["sample_stats"]["diverging"].sum()) == 0
+    gate = json.loads(dt.attrs["gate"])
+    assert gate["passed"], gate["failures"]
+
+
+@pytest.mark.parametrize("bounded", [False, True], ids=["half-line", "bounded"])
+def test_the_shear_coordinate_of_alpha_is_the_inverse_of_its_map(problem_c_alpha_free, bounded):
+    """``shear_coordinate`` inverts ``sample_shear_parameter``: on α's half-line support
+    with the shear on (α = α_m·softplus(y)) and off (α = e^y), and on a bounded support
+    (the prior's interval map at any shear)."""
+    p = problem_c_alpha_free
+    if bounded:
+        ex = load("ref_c")
+        table = {
+            "C": {"dist": "uniform", "low": 0.01, "high": 1.0},
+            "rho": {"dist": "truncnormal", "loc": 0.21, "scale": 0.05, "low": 0.01, "high": 1.0},
+            "cos_phi": {"dist": "uniform", "low": 0.2, "high": 1.0},
+            "alpha_per_km": {"dist": "uniform", "low": 0.01, "high": 2.0},
+        }
+        p = build_problem(ex.scene, ex.observations, parse_priors(table))
+        assert sheared(p.spec) and p.spec.prior["alpha_per_km"].support == (0.01, 2.0)
+    d = density(p.spec, p.data)
+    for shear in ([6.2, 0.15, -3.15], [0.0, 0.0, 0.0]):
+        for alpha in (0.02, 0.15, 0.6, 1.9):
+            y = shear_coordinate(p.spec, alpha, shear)
+            z = dict(d.unravel(d.x0), ridge_t_alpha_per_km=jnp.asarray(y))
+            data = dict(p.data, ridge_shear=jnp.asarray(shear))
+            tr = handlers.trace(handlers.substitute(model, z)).get_trace(p.spec, data)
+            got = float(tr["alpha_per_km"]["value"])
+            assert got == pytest.approx(alpha, rel=1e-13), (shear, alpha)

@@ -117,6 +117,7 @@ __all__ = [
     "NOISE_SCALE_OFF",
     "noise_scaled",
     "SHEAR_OFF",
+    "SHEAR_COORDINATE",
     "SHEAR_PARAMETER",
     "sheared",
     "model",
@@ -268,6 +269,55 @@ def sample_ridge(spec: Spec, noise=None, sigma=None, shear=None, alpha=None) -> 
     out, lp = _ridge_components(spec, kappa, logdet + log_scale)
     numpyro.factor("ridge_prior", lp)
     return out
+
+
+#: The sampler coordinate of α where the ridge is sheared (:func:`sample_shear_parameter`).
+SHEAR_COORDINATE = f"ridge_t_{SHEAR_PARAMETER}"
+
+
+def sample_shear_parameter(spec: Spec, shear) -> jax.Array:
+    """α of a sheared ridge (:func:`sheared`), sampled in the coordinate y of site
+    :data:`SHEAR_COORDINATE` with α's prior and the log-Jacobian as one factor.
+
+    On a half-line support (lo, ∞) (the lognormal default) with the shear on (b ≠ 0),
+    α = lo + (α_m − lo)·softplus(y): a log scale below the MAP's α_m and a linear one
+    above it. The rows pin κ − 2αR̄, linear in α, and κ = ln(C·ρ·cos φ) is bounded
+    (C, cos φ ≤ 1, ρ's prior): on a log scale of α that bound ends the ridge in a wall
+    whose steepness grows as exp(exp(log α)), where NUTS trajectories that reach it
+    diverge (measured on reference problem (c) with α free: every divergent transition
+    of 5 in 10 × 4000 draws ran into κ's upper end at high α). On the linear scale the
+    wall grows as exp(α). With the shear off (b = 0: before the MAP is known, and for
+    emcee and the MAP search) α = lo + exp(y), numpyro's own map of a half-line. On a
+    bounded support, the prior's interval map at any b. Every map is a bijection onto
+    the support with its log-Jacobian added: the target is the same posterior."""
+    pr = spec.prior[SHEAR_PARAMETER]
+    lo, hi = pr.support
+    flat = dist.ImproperUniform(dist.constraints.real, (), ())
+    y = numpyro.sample(SHEAR_COORDINATE, flat)
+    if math.isfinite(hi):
+        alpha, ld = _interval(lo, hi, y)
+    else:
+        b, scale = shear[0], shear[1] - lo
+        scale = jnp.where(scale > 0, scale, 1.0)
+        soft = (lo + scale * jax.nn.softplus(y), jnp.log(scale) + jax.nn.log_sigmoid(y))
+        on = b != 0.0
+        alpha = jnp.where(on, soft[0], lo + jnp.exp(jnp.where(on, 0.0, y)))
+        ld = jnp.where(on, soft[1], y)
+    numpyro.factor(f"{SHEAR_COORDINATE}_prior", pr.distribution().log_prob(alpha) + ld)
+    return numpyro.deterministic(SHEAR_PARAMETER, alpha)
+
+
+def shear_coordinate(spec: Spec, alpha: float, shear) -> float:
+    """The coordinate y of :func:`sample_shear_parameter` that gives ``alpha`` under
+    ``shear`` (its inverse)."""
+    lo, hi = spec.prior[SHEAR_PARAMETER].support
+    if math.isfinite(hi):
+        u = (alpha - lo) / (hi - lo)
+        return math.log(u) - math.log1p(-u)
+    if float(shear[0]) == 0.0 or float(shear[1]) - lo <= 0:
+        return math.log(alpha - lo)
+    v = (alpha - lo) / (float(shear[1]) - lo)
+    return v + math.log(-math.expm1(-v))  # softplus^-1(v) = log(e^v - 1)
 
 
 def _ridge_components(spec: Spec, kappa, lp=0.0) -> tuple[dict, jax.Array]:
@@ -431,7 +481,7 @@ def sample_physical(spec: Spec, ridge: bool, noise=None, sigma=None, shear=None)
         draws = sample_pooled_ridge(spec)
     elif ridge and spec.ridge:
         if shear is not None:
-            alpha = draws[SHEAR_PARAMETER] = sample_parameter(spec.prior[SHEAR_PARAMETER], None)
+            alpha = draws[SHEAR_PARAMETER] = sample_shear_parameter(spec, shear)
         draws |= sample_ridge(spec, noise, sigma, shear, alpha)
     for name in spec.free:
         if name not in draws:
@@ -955,12 +1005,16 @@ def model(spec: Spec, data: dict, ridge: bool = True):
     ``censored_obs``, ``trial_obs``) in a plate named after the kind, one value per row
     (:func:`row_distributions`). ``data["ridge_noise"]`` (when the spec has a ridge and
     sigma_obs) is the noise scaling of :func:`sample_ridge`, ``data["ridge_shear"]``
-    (a ridge and one free α, :func:`sheared`) its shear. ``ridge=False`` samples the
-    components from their priors directly (prior draws)."""
+    (a ridge and one free α, :func:`sheared`) its shear (none: :data:`SHEAR_OFF`, so
+    the sites are the same with or without it). ``ridge=False`` samples the components
+    from their priors directly (prior draws)."""
     noise, sigma = data.get("ridge_noise"), None
     if spec.needs_sigma and noise is not None:  # the noise scaling needs sigma_obs first
         sigma = numpyro.sample("sigma_obs", spec.prior["sigma_obs"].distribution())
-    draws = sample_physical(spec, ridge, noise, sigma, data.get("ridge_shear"))
+    shear = data.get("ridge_shear")
+    if shear is None and sheared(spec):  # the sites depend on the spec alone
+        shear = jnp.asarray(SHEAR_OFF)
+    draws = sample_physical(spec, ridge, noise, sigma, shear)
     numpyro.deterministic("log_identified", log_identified(spec, data, draws))
     if spec.needs_sigma:
         if sigma is None:

@@ -37,7 +37,13 @@ import xarray as xr
 
 from lrfcal._io import atomic_netcdf, set_cf_attributes
 from lrfcal.inference.diagnostics import gate, identifiability
-from lrfcal.inference.model import Problem, identified_dim, pooled_coordinate
+from lrfcal.inference.model import (
+    SHEAR_COORDINATE,
+    SHEAR_PARAMETER,
+    Problem,
+    identified_dim,
+    pooled_coordinate,
+)
 from lrfcal.inference.observations import (
     KIND_CENSORED,
     KIND_NAMES,
@@ -354,6 +360,8 @@ def _parameter_attrs(name: str) -> tuple[str, str] | None:
         return "1", f"ln(C * rho * cos_phi) of each group of {base}, less a fixed offset"
     if name == "ridge_t_log_product":
         return "1", "ridge coordinate of ln(C * rho * cos_phi) (unconstrained)"
+    if name == SHEAR_COORDINATE:
+        return "1", f"coordinate of {SHEAR_PARAMETER} on the sheared ridge's scale (unconstrained)"
     if name.startswith("ridge_t_"):
         return "1", f"ridge coordinate of {name[8:]} at fixed product (unconstrained)"
     return None

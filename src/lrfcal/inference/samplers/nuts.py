@@ -23,7 +23,14 @@ from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh, PartitionSpec
 
 from lrfcal.errors import SamplerError
-from lrfcal.inference.model import SHEAR_PARAMETER, Problem, Spec, model
+from lrfcal.inference.model import (
+    SHEAR_COORDINATE,
+    SHEAR_PARAMETER,
+    Problem,
+    Spec,
+    model,
+    shear_coordinate,
+)
 from lrfcal.inference.samplers.core import (
     SEGMENTS,
     SamplerResult,
@@ -458,19 +465,22 @@ def _sheared(spec: Spec, d, data: dict, x_map):
     κ − 2αR̄ stays put to first order, so the sheared coordinate is what the rows pin
     and α moves along the ridge. Unchanged without a shear
     (:func:`lrfcal.inference.model.sheared`); b = 0 (no shear) where the slope is not
-    finite. At the MAP the shear is 0, so the start point keeps its coordinates."""
+    finite. At the MAP the shear is 0, so the start point keeps its product coordinate;
+    α's coordinate moves to the scale that the shear samples α on
+    (:func:`lrfcal.inference.model.sample_shear_parameter`)."""
     if "ridge_shear" not in data:
         return data, x_map
     i_t = _flat_index(d, x_map, "ridge_t_log_product")
-    i_a = _flat_index(d, x_map, SHEAR_PARAMETER)
+    i_a = _flat_index(d, x_map, SHEAR_COORDINATE)
     slope, dalpha, dkappa = (float(v) for v in _ridge_slope(spec)(x_map, data, i_t, i_a))
     b = slope * dkappa / dalpha if dalpha != 0 else 0.0
     b = b if np.isfinite(b) else 0.0
     cons = d.constrain_v(x_map[None], data)
     alpha = float(cons[SHEAR_PARAMETER][0])
     kappa = float(np.log(np.prod([float(cons[k][0]) for k in spec.ridge])))
-    data = dict(data, ridge_shear=jnp.asarray([b, alpha, kappa], x_map.dtype))
-    return data, x_map
+    shear = [b, alpha, kappa]
+    data = dict(data, ridge_shear=jnp.asarray(shear, x_map.dtype))
+    return data, x_map.at[i_a].set(shear_coordinate(spec, alpha, shear))
 
 
 def _reparameterised(spec: Spec, d, data: dict, x_map) -> tuple[dict, Any, dict]:
