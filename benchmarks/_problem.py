@@ -17,28 +17,84 @@ QUANTILES = (0.05, 0.5, 0.95)
 SITES = ("C", "rho", "alpha_per_km", "cos_phi", "sigma_obs")
 
 
-def inputs(ctx):
+#: The plate radii [m] of the trials set's rows (the NATO plate of problem (a) is 1.15 m).
+TRIAL_RADII = (0.6, 1.15, 2.0)
+#: The trials set's seed (``lrfcal.simulate``).
+TRIALS_SEED = 100
+
+
+def trials_rows(seed: int = TRIALS_SEED) -> list[dict]:
+    """A trials set of 27 point rows: reference problem (a)'s three conditions (its true
+    α) × :data:`TRIAL_RADII` (column ``target.radius_m``) × 3 rows, simulated with
+    ``lrfcal.simulate`` at seed ``seed`` from (a)'s true values; fitted under (a)'s
+    priors."""
+    from lrfcal.examples import load
+    from lrfcal.inference.simulate import simulate
+    from lrfcal.scene.scene import with_params
+
+    ex = load("ref_a")
+    truth = {k: ex.truth[k] for k in ("C", "rho", "cos_phi")}
+    rows = []
+    for radius in TRIAL_RADII:
+        drawn, _ = simulate(
+            with_params(ex.scene, **{"target.radius_m": radius}),
+            3,
+            seed=seed,
+            sigma_obs=float(ex.truth["sigma_obs"]),
+            conditions=list(ex.truth["alpha_per_km"].items()),
+            truth=truth,
+        )
+        rows += [dict(r, **{"target.radius_m": radius}) for r in drawn]
+    return rows
+
+
+def trials_csv(ctx):
+    """The trials set (:func:`trials_rows`) as a CSV in a folder of this run (cached)."""
+    import tempfile
+    from pathlib import Path
+
+    from lrfcal.inference.simulate import write_csv_atomic
+
+    if "trials_csv" not in ctx.cache:
+        folder = Path(tempfile.mkdtemp(prefix="lrfcal-bench-trials-"))
+        path = folder / "trials.csv"
+        write_csv_atomic(trials_rows(), path)
+        ctx.cache["trials_csv"] = path
+    return ctx.cache["trials_csv"]
+
+
+#: Reference problem (c): trial rows of the same scene, and their priors (α fixed).
+DATA_C = "data/ref_c_kruapech_trials.csv"
+PRIORS_C = "models/kruapech2010_trials_priors.toml"
+
+
+def inputs(ctx, data=None, priors=None):
+    """(scene, observations, priors) of problem (a), or of its scene with the observations
+    of the CSV ``data`` (the trials set; (c)'s rows) and the priors TOML ``priors``."""
     import lrfcal
 
-    key = "problem_a"
+    data = data if data is not None else ctx.file(DATA)
+    priors = priors if priors is not None else ctx.file(PRIORS)
+    key = ("inputs", str(data), str(priors))
     if key not in ctx.cache:
         ctx.cache[key] = (
             lrfcal.load_scene(ctx.file(SCENE)),
-            lrfcal.load_observations(ctx.file(DATA)),
-            lrfcal.load_priors(ctx.file(PRIORS)),
+            lrfcal.load_observations(data),
+            lrfcal.load_priors(priors),
         )
     return ctx.cache[key]
 
 
-def calibrate(ctx, label: str, **kw) -> dict:
-    """One timed ``lrfcal.calibrate`` call on problem (a); cached by its arguments."""
+def calibrate(ctx, label: str, data=None, priors=None, **kw) -> dict:
+    """One timed ``lrfcal.calibrate`` call on problem (a) (or on other observations and
+    priors, :func:`inputs`); cached by its arguments."""
     import lrfcal
 
     kw = {"sampler": "nuts", "likelihood": "range"} | kw
-    key = ("calibrate", tuple(sorted(kw.items())))
+    key = ("calibrate", str(data), str(priors), tuple(sorted(kw.items())))
     if key in ctx.cache:
         return ctx.cache[key]
-    scene, obs, priors = inputs(ctx)
+    scene, obs, priors = inputs(ctx, data, priors)
     t0 = time.perf_counter()
     dt = lrfcal.calibrate(scene, obs, priors, progress=False, **kw)
     wall = time.perf_counter() - t0
@@ -78,7 +134,7 @@ def columns(draws: dict) -> dict[str, np.ndarray]:
     """Flat draws of what range data identify: log(C·ρ·cos φ) and each α."""
     flat = {k: np.asarray(v).reshape(np.shape(v)[0] * np.shape(v)[1], -1) for k, v in draws.items()}
     out = {"log(C·rho·cos_phi)": np.log(flat["C"] * flat["rho"] * flat["cos_phi"])[:, 0]}
-    for j in range(flat["alpha_per_km"].shape[1]):
+    for j in range(flat["alpha_per_km"].shape[1] if "alpha_per_km" in flat else 0):
         out[f"alpha_per_km[{j}]"] = flat["alpha_per_km"][:, j]
     return out
 

@@ -12,8 +12,8 @@ Problems: ``ref_a``, ``ref_b``, ``table1``, ``ref_c`` with their bundled priors;
 problem's shape, simulated with ``lrfcal.simulate`` at seed 100 + s from its true values:
 the same point and censored rows per condition at its true α, or trial rows at its
 ranges and shots); ``trials``, a trials set of 27 point rows (reference problem (a)'s
-three conditions × three plate radii, :func:`_trials_rows`) under (a)'s priors. Prints
-a markdown table and the load average.
+three conditions × three plate radii, ``benchmarks._problem.trials_rows``) under
+(a)'s priors. Prints a markdown table and the load average.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ import argparse
 import dataclasses
 import os
 import time
+
+from ._problem import trials_rows
 
 PROBLEMS = (
     "ref_a",
@@ -35,31 +37,6 @@ PROBLEMS = (
     "new_c_alpha_free",
     "trials",
 )
-
-#: The plate radii [m] of the ``trials`` problem's rows (the NATO plate is 1.15 m).
-TRIAL_RADII = (0.6, 1.15, 2.0)
-
-
-def _trials_rows(ex, seed: int) -> list[dict]:
-    """A trials set of 27 point rows: reference problem (a)'s three conditions (its true
-    α) × :data:`TRIAL_RADII` (column ``target.radius_m``) × 3 rows, simulated with
-    ``lrfcal.simulate`` at seed ``seed`` from (a)'s true values."""
-    from lrfcal.inference.simulate import simulate
-    from lrfcal.scene.scene import with_params
-
-    truth = {k: ex.truth[k] for k in ("C", "rho", "cos_phi")}
-    rows = []
-    for radius in TRIAL_RADII:
-        drawn, _ = simulate(
-            with_params(ex.scene, **{"target.radius_m": radius}),
-            3,
-            seed=seed,
-            sigma_obs=float(ex.truth["sigma_obs"]),
-            conditions=list(ex.truth["alpha_per_km"].items()),
-            truth=truth,
-        )
-        rows += [dict(r, **{"target.radius_m": radius}) for r in drawn]
-    return rows
 
 
 def _new_rows(ex, seed: int) -> list[dict]:
@@ -113,7 +90,7 @@ def _problem(name: str, seed: int):
     if base.startswith("new_"):
         obs = lrfcal.load_observations(pd.DataFrame(_new_rows(ex, 100 + seed)))
     elif base == "trials":
-        obs = lrfcal.load_observations(pd.DataFrame(_trials_rows(ex, 100 + seed)))
+        obs = lrfcal.load_observations(pd.DataFrame(trials_rows(100 + seed)))
     return build_problem(ex.scene, obs, priors, pad_rows=True)
 
 

@@ -9,7 +9,8 @@ written the way a careful user would write them.
 
 :class:`NumpyroPeer` is the peer a numpyro user would write for reference problem (a):
 plain numpyro priors and likelihood, the R_max root by ``optimistix.root_find`` with a
-``custom_jvp``, and the whole NUTS run in one ``jax.jit`` (JAX is imported only there).
+``custom_jvp``, and the whole NUTS run in one ``jax.jit`` (JAX is imported only there);
+:class:`NumpyroTrialsPeer` the same for reference problem (c)'s trial rows (no root).
 
 Formulas: K(21) (Kruapech & Widjaja 2010: Gaussian beam on a disc, hemispherical D²/8R²)
 and V(14) (Williams & Huntington 2018: flat-top beam on a rectangle, Lambertian D²/4R²).
@@ -37,6 +38,10 @@ __all__ = [
     "quad_fading_pd",
     "NumpyPosterior",
     "NumpyroPeer",
+    "trials_z",
+    "trials_pd",
+    "TrialRows",
+    "NumpyroTrialsPeer",
 ]
 
 #: scipy's brentq refuses rtol below 4·eps (8.9e-16); the references use that floor.
@@ -131,8 +136,8 @@ class KruapechRoot:
         x = self.x0 * np.exp(-2.0 * u)
         return -2.0 - 2.0 * x / np.expm1(x) - 2.0 * sigma * np.exp(u)
 
-    def h_scalar(self, u, a, sigma):
-        x = self.x0 * math.exp(-2.0 * u)
+    def h_scalar(self, u, a, sigma, x0=None):
+        x = (self.x0 if x0 is None else x0) * math.exp(-2.0 * u)
         return a - 2.0 * u + math.log(-math.expm1(-x)) - 2.0 * sigma * math.exp(u) - self.l_req
 
     def start(self, a, sigma):
@@ -152,11 +157,12 @@ class KruapechRoot:
         return a - 2 * u + mp.log(-mp.expm1(-x)) - 2 * sigma * mp.exp(u) - mp.mpf(self.l_req)
 
 
-def brentq_log_range(root: KruapechRoot, a: float, sigma: float, **tol) -> float:
-    """One scalar solve by ``scipy.optimize.brentq`` on [1 m, 10⁷ m] in log R."""
+def brentq_log_range(root: KruapechRoot, a: float, sigma: float, x0=None, **tol) -> float:
+    """One scalar solve by ``scipy.optimize.brentq`` on [1 m, 10⁷ m] in log R (``x0``:
+    the row's 2r²/θ² where its target radius is not the scene's)."""
     from scipy.optimize import brentq
 
-    return brentq(root.h_scalar, 0.0, math.log(1e7), args=(a, sigma), **tol)
+    return brentq(root.h_scalar, 0.0, math.log(1e7), args=(a, sigma, x0), **tol)
 
 
 def scipy_newton_log_range(root: KruapechRoot, a, sigma, tol: float = 1e-12):
@@ -233,14 +239,22 @@ class NumpyPosterior:
 
     Reads the data CSV and the priors TOML itself. Unconstrained coordinates: logit for
     C, ρ, cos φ on their uniform/truncated supports, log for the α's [1/km] and sigma_obs.
-    Likelihood: log R_obs ~ Normal(log R_max, sigma_obs).
+    Likelihood: log R_obs ~ Normal(log R_max, sigma_obs). A ``target.radius_m`` column
+    (a trials set of plates of several sizes) sets each row's target radius.
     """
 
+    #: The data column of a row's own target radius [m].
+    RADIUS_COLUMN = "target.radius_m"
+
     def __init__(self, scene_toml: Path, data_csv: Path, priors_toml: Path):
-        self.root = KruapechRoot(kruapech_constants(scene_toml))
+        consts = kruapech_constants(scene_toml)
+        self.root = KruapechRoot(consts)
         with open(data_csv, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(ln for ln in f if not ln.startswith("#")))
         self.y = np.log([float(r["max_range_m"]) for r in rows])
+        radius = [float(r.get(self.RADIUS_COLUMN) or consts["radius_m"]) for r in rows]
+        # x = x0·e^(-2u), x0 = 2r²/θ² (K(21)), one per row
+        self.x0_rows = 2.0 * np.square(radius) / consts["divergence_rad"] ** 2
         pri = tomllib.loads(Path(priors_toml).read_text(encoding="utf-8"))["priors"]
         self.labels = sorted({r["condition"] for r in rows})
         self.codes = np.array([self.labels.index(r["condition"]) for r in rows])
@@ -288,8 +302,8 @@ class NumpyPosterior:
     def log_lik_rows(self, c, rho, cphi, alpha, sig) -> np.ndarray:
         a = math.log(c * rho * cphi) + self.root.k
         out = np.empty(self.y.size)
-        for i, (y, g) in enumerate(zip(self.y, self.codes)):
-            u = brentq_log_range(self.root, a, 1e-3 * alpha[g])
+        for i, (y, g, x0) in enumerate(zip(self.y, self.codes, self.x0_rows)):
+            u = brentq_log_range(self.root, a, 1e-3 * alpha[g], float(x0))
             out[i] = -math.log(sig) - 0.5 * math.log(2 * math.pi) - 0.5 * ((y - u) / sig) ** 2
         return out
 
@@ -360,32 +374,30 @@ class NumpyroPeer:
         import numpyro
         import numpyro.distributions as dist
         import optimistix as optx
-        from jax.flatten_util import ravel_pytree
-        from numpyro.infer import log_likelihood
-        from numpyro.infer.util import initialize_model, unconstrain_fn
 
         ref = NumpyPosterior(scene_toml, data_csv, priors_toml)
         self.ref = ref
-        k, l_req, log_x0 = ref.root.k, ref.root.l_req, math.log(ref.root.x0)
+        k, l_req = ref.root.k, ref.root.l_req
+        log_x0 = jnp.log(jnp.asarray(ref.x0_rows))  # 2r²/θ² per row (its target radius)
         y, codes = jnp.asarray(ref.y), jnp.asarray(ref.codes)
         solver = optx.Newton(rtol=0.0, atol=tol)
 
         def h(u, args):  # K(21) in u = log R, less the required log gain
-            a, s = args
-            x = jnp.exp(log_x0 - 2.0 * u)
+            a, s, lx0 = args
+            x = jnp.exp(lx0 - 2.0 * u)
             return a - 2.0 * u + jnp.log(-jnp.expm1(-x)) - 2.0 * s * jnp.exp(u) - l_req
 
         def h_u(u, s):
             x = jnp.exp(log_x0 - 2.0 * u)
             return -2.0 - 2.0 * x / jnp.expm1(x) - 2.0 * s * jnp.exp(u)
 
-        def solve(a, s, u0):
-            sol = optx.root_find(h, solver, u0, (a, s), max_steps=newton_steps, throw=False)
+        def solve(a, s, lx0, u0):
+            sol = optx.root_find(h, solver, u0, (a, s, lx0), max_steps=newton_steps, throw=False)
             return sol.value
 
         @jax.custom_jvp
         def log_rmax(a, s, u0):
-            return jax.vmap(solve)(a, s, u0)
+            return jax.vmap(solve)(a, s, log_x0, u0)
 
         @log_rmax.defjvp
         def _log_rmax_jvp(primals, tangents):  # h_a = 1, h_σ = -2 e^u
@@ -413,8 +425,21 @@ class NumpyroPeer:
             with numpyro.plate("rows", y.shape[0]):
                 numpyro.sample("log_range", dist.Normal(u, sig), obs=y)
 
-        self.model = model
         self.log_rmax = log_rmax
+        self._bind(model)
+
+    #: The observed site of the model (its per-row log-likelihood).
+    OBSERVED = "log_range"
+
+    def _bind(self, model) -> None:
+        """The model's potential, its flat coordinates and the jitted helpers."""
+        import jax
+        import jax.numpy as jnp
+        from jax.flatten_util import ravel_pytree
+        from numpyro.infer import log_likelihood
+        from numpyro.infer.util import initialize_model, unconstrain_fn
+
+        self.model = model
         # numpyro's initialize_model, traced abstractly: evaluated eagerly it compiles
         # every numpyro op of the model one by one (seconds); its functions hold no tracer
         box = {}
@@ -432,7 +457,7 @@ class NumpyroPeer:
         # each one program (numpyro run eagerly compiles op by op)
         self._unconstrain = jax.jit(lambda p: ravel_pytree(unconstrain_fn(model, (), {}, p))[0])
         self._log_density = jax.jit(lambda x: -self.potential_fn(self.unravel(x)))
-        self._log_lik = jax.jit(lambda d: log_likelihood(model, d)["log_range"])
+        self._log_lik = jax.jit(lambda d: log_likelihood(model, d)[self.OBSERVED])
 
     # ---------------------------------------------------------------- density
     def unconstrained(self, c, rho, cphi, alpha, sig):
@@ -516,3 +541,114 @@ class NumpyroPeer:
 
         self._programs[key] = run
         return run
+
+
+# ------------------------------------------------------------------ trial rows, problem (c)
+def trials_z(scene_toml: Path, range_m: np.ndarray, c: float, rho: float, cphi: float):
+    """z = N_f·(S/S_th − 1) at ranges ``range_m`` of the Kruapech scene, with C, ρ, cos φ
+    given (K(21) for S/S_th = G(R)/G_req at the scene's own extinction): P_d = Φ(z) for
+    Gaussian receiver noise of sd S_th/N_f. NumPy."""
+    p = kruapech_constants(scene_toml) | {"C": c, "reflectance": rho, "cos_phi": cphi}
+    _, _, rx, _ = _read(scene_toml)
+    n_f = float(rx["threshold_factor"])
+    l_req = math.log(p["min_signal"]) - math.log(p["tx_signal"])
+    ratio = np.exp(log_gain_kruapech(p, np.asarray(range_m, float)) - l_req)
+    return n_f * (ratio - 1.0)
+
+
+def trials_pd(scene_toml: Path, range_m: np.ndarray, c: float, rho: float, cphi: float):
+    """P_d = Φ(z) (:func:`trials_z`): NumPy/SciPy."""
+    from scipy.special import ndtr
+
+    return ndtr(trials_z(scene_toml, range_m, c, rho, cphi))
+
+
+class TrialRows:
+    """Reference problem (c)'s trial rows (``range_m``, ``shots``, ``detections``) and
+    priors (C, ρ, cos φ), read from the CSV and the TOML; the per-row log-likelihood
+    ``log Binomial(k; n, P_d(R))`` in NumPy/SciPy (:func:`trials_pd`)."""
+
+    def __init__(self, scene_toml: Path, data_csv: Path, priors_toml: Path):
+        self.scene_toml = Path(scene_toml)
+        with open(data_csv, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(ln for ln in f if not ln.startswith("#")))
+        self.range_m = np.array([float(r["range_m"]) for r in rows])
+        self.shots = np.array([float(r["shots"]) for r in rows])
+        self.detections = np.array([float(r["detections"]) for r in rows])
+        pri = tomllib.loads(Path(priors_toml).read_text(encoding="utf-8"))["priors"]
+        self.bounds = {k: (pri[k]["low"], pri[k]["high"]) for k in ("C", "rho", "cos_phi")}
+        self.rho_loc, self.rho_scale = pri["rho"]["loc"], pri["rho"]["scale"]
+
+    def log_lik_rows(self, c, rho, cphi) -> np.ndarray:
+        """log C(n, k) + k·log Φ(z) + (n − k)·log Φ(−z): SciPy's ``log_ndtr`` keeps both
+        tails (``binom.logpmf`` at P_d rounded to 1 gives −inf)."""
+        from scipy.special import gammaln, log_ndtr
+
+        z = trials_z(self.scene_toml, self.range_m, c, rho, cphi)
+        n, k = self.shots, self.detections
+        log_choose = gammaln(n + 1) - gammaln(k + 1) - gammaln(n - k + 1)
+        return log_choose + k * log_ndtr(z) + (n - k) * log_ndtr(-z)
+
+
+class NumpyroTrialsPeer(NumpyroPeer):
+    """Reference problem (c) as a numpyro user would write it: no lrfcal code.
+
+    ``C ~ Uniform``, ``rho ~ TruncatedNormal``, ``cos_phi ~ Uniform`` (the TOML's) and
+    ``detections ~ Binomial(shots, P_d(range))`` with P_d = Φ(N_f·(S/S_th − 1)) from
+    K(21) at the scene's extinction, as logits log Φ(z) − log Φ(−z) (no root: the ranges
+    are given). NUTS as :meth:`NumpyroPeer.program`."""
+
+    SITES = ("C", "rho", "cos_phi")
+    OBSERVED = "detections"
+
+    def __init__(self, scene_toml: Path, data_csv: Path, priors_toml: Path):
+        import jax.numpy as jnp
+        import numpyro
+        import numpyro.distributions as dist
+        from jax.scipy.special import log_ndtr
+
+        ref = TrialRows(scene_toml, data_csv, priors_toml)
+        self.ref = ref
+        p = kruapech_constants(scene_toml)
+        _, _, rx, _ = _read(scene_toml)
+        n_f = float(rx["threshold_factor"])
+        l_req = math.log(p["min_signal"]) - math.log(p["tx_signal"])
+        r = jnp.asarray(ref.range_m)
+        # K(21) without C·ρ·cos φ: log(η_t η_r D²/8) − 2 log R + log(1 − e^−x) − 2σR
+        x = 2.0 * p["radius_m"] ** 2 / (p["divergence_rad"] * r) ** 2
+        rest = (
+            math.log(p["eta_tx"] * p["eta_rx"] * p["aperture_m"] ** 2 / 8.0)
+            - 2.0 * jnp.log(r)
+            + jnp.log(-jnp.expm1(-x))
+            - 2.0 * p["extinction_per_m"] * r
+            - l_req
+        )
+        shots, k = jnp.asarray(ref.shots), jnp.asarray(ref.detections)
+        lo_c, hi_c = ref.bounds["C"]
+        lo_r, hi_r = ref.bounds["rho"]
+        lo_p, hi_p = ref.bounds["cos_phi"]
+
+        def model():
+            c = numpyro.sample("C", dist.Uniform(lo_c, hi_c))
+            rho = numpyro.sample(
+                "rho", dist.TruncatedNormal(ref.rho_loc, ref.rho_scale, low=lo_r, high=hi_r)
+            )
+            cphi = numpyro.sample("cos_phi", dist.Uniform(lo_p, hi_p))
+            z = n_f * (jnp.exp(jnp.log(c * rho * cphi) + rest) - 1.0)
+            with numpyro.plate("rows", r.shape[0]):
+                numpyro.sample(
+                    "detections", dist.Binomial(shots, logits=log_ndtr(z) - log_ndtr(-z)), obs=k
+                )
+
+        self._bind(model)
+
+    def unconstrained(self, c, rho, cphi):
+        return self._unconstrain(self._params(c, rho, cphi))
+
+    def log_lik_rows(self, c, rho, cphi) -> np.ndarray:
+        draws = {k: np.asarray(v)[None] for k, v in self._params(c, rho, cphi).items()}
+        return np.asarray(self._log_lik(draws))[0]
+
+    @staticmethod
+    def _params(c, rho, cphi) -> dict:
+        return {"C": np.float64(c), "rho": np.float64(rho), "cos_phi": np.float64(cphi)}

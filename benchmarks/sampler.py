@@ -1,5 +1,10 @@
 """Sampler: NUTS and emcee on reference problem (a), against a plain numpyro + optimistix
-NUTS peer and plain emcee + NumPy + brentq.
+NUTS peer and plain emcee + NumPy + brentq; and (quick and full sizes) NUTS on a trials
+set, 27 point rows at (a)'s three conditions × three plate radii
+(``benchmarks._problem.trials_rows``, under (a)'s priors), and on reference problem (c)
+(7 trial rows, its priors), each against its plain numpyro peer on the same rows
+(``benchmarks.reference.NumpyroPeer`` with per-row radii; ``NumpyroTrialsPeer``, no
+root) (series ``..., trials set (27 rows)`` and ``..., reference (c)``).
 
 Time per item = wall seconds of a warm ``lrfcal.calibrate`` call (the second call: the
 first pays compilation, reported as a note; ``--tiny`` times the first; NUTS: the median
@@ -37,11 +42,11 @@ import time
 import numpy as np
 
 from . import _problem
-from .reference import NumpyPosterior, NumpyroPeer
+from .reference import NumpyPosterior, NumpyroPeer, NumpyroTrialsPeer
 from .schema import Row
 
 KNOB = "sampler"
-TITLE = "lrfcal.calibrate on reference problem (a): NUTS and emcee, warm calls"
+TITLE = "lrfcal.calibrate on reference problems (a) and (c) and a trials set: NUTS and emcee"
 ORDER = 60
 #: The NUTS row's baseline; its own rows are the series ``baseline: PEER`` (the figure
 #: draws them as points, not as a line).
@@ -65,20 +70,9 @@ def run(ctx) -> list[Row]:
     npost = NumpyPosterior(
         ctx.file(_problem.SCENE), ctx.file(_problem.DATA), ctx.file(_problem.PRIORS)
     )
-    d = {k: np.asarray(v) for k, v in cold["draws"].items()}
-    flat = {k: v.reshape(v.shape[0] * v.shape[1], -1) for k, v in d.items()}
+    theta, n_draws = _points(cold["draws"])
     walkers = emc["draws"]["C"].shape[0]
-    pick = np.random.default_rng(3).choice(flat["C"].shape[0], walkers, replace=False)
-
-    def theta(i):
-        return (
-            flat["C"][i, 0],
-            flat["rho"][i, 0],
-            flat["cos_phi"][i, 0],
-            flat["alpha_per_km"][i],
-            flat["sigma_obs"][i, 0],
-        )
-
+    pick = np.random.default_rng(3).choice(n_draws, walkers, replace=False)
     p0 = np.array([npost.unconstrain(*theta(i)) for i in pick])
     t0 = time.perf_counter()
     npost.run_emcee(p0, base_steps, seed=0)
@@ -89,16 +83,15 @@ def run(ctx) -> list[Row]:
         f"sampler: baseline {1 / t_step:.1f} steps/s ({walkers} walkers x {npost.y.size} "
         f"brentq each); {npost.failures} steps outside the bracket"
     )
-    try:  # the two implementations of one likelihood agree (the tests check it too)
-        ll = cold["dt"]["log_likelihood"].to_dataset()
-        ll = np.asarray(next(iter(ll.data_vars.values())).values).reshape(-1, npost.y.size)
-        diff = max(float(np.max(np.abs(npost.log_lik_rows(*theta(i)) - ll[i]))) for i in pick[:5])
-        ctx.note(f"sampler: NumPy log-likelihood vs lrfcal's at 5 draws: max |Δ| {diff:.1e}")
-    except (KeyError, StopIteration, ValueError) as e:
-        ctx.note(f"sampler: no log_likelihood group to cross-check ({e})")
+    _check_numpy_likelihood(ctx, "sampler", cold["dt"], npost, theta, pick[:5])
 
     c, dr, w = size["chains"], size["draws"], size["warmup"]
-    peers = _peers(ctx, size, ref)
+    peers = _peers(
+        ctx,
+        size,
+        ref,
+        NumpyroPeer(ctx.file(_problem.SCENE), ctx.file(_problem.DATA), ctx.file(_problem.PRIORS)),
+    )
     best = min(peers, key=lambda p: p["wall"] / p["ess"])
     rows = []
     for name, setting, run, default, base, t_b in (
@@ -128,30 +121,11 @@ def run(ctx) -> list[Row]:
                 item="effective sample",
             )
         )
-    for p in peers:
-        rows.append(
-            Row(
-                knob=KNOB,
-                setting=p["setting"],
-                seconds_per_item=p["wall"] / p["ess"],
-                items=int(round(p["ess"])),
-                error=p["error"],
-                error_metric="max |Δquantile|/sd (5/50/95 %)",
-                reference=ref_text,
-                series=f"baseline: {PEER}",
-                item="effective sample",
-            )
-        )
-    _factor_notes(ctx, size, warm, peers, best)
-    try:  # the peer's likelihood is the NumPy one (tests/test_peer.py checks it too)
-        peer_ll = peers[0]["peer"]
-        diff = max(
-            float(np.max(np.abs(peer_ll.log_lik_rows(*theta(i)) - npost.log_lik_rows(*theta(i)))))
-            for i in pick[:5]
-        )
-        ctx.note(f"sampler: peer log-likelihood vs NumPy brentq at 5 draws: max |Δ| {diff:.1e}")
-    except ValueError as e:
-        ctx.note(f"sampler: peer log-likelihood not cross-checked ({e})")
+    rows += _peer_rows(peers, ref_text, "")
+    _factor_notes(ctx, "sampler", size, warm, peers, best)
+    _check_peer_likelihood(ctx, "sampler", peers[0]["peer"], npost, theta, pick[:5])
+    if ctx.size != "tiny":
+        rows += _trials(ctx, size)
     ess = rows[0].items
     ctx.note(
         f"sampler: Monte-Carlo sd of a median at ESS {ess}: about "
@@ -160,18 +134,151 @@ def run(ctx) -> list[Row]:
     return rows
 
 
+def _points(draws: dict):
+    """(theta(i) -> (C, ρ, cos φ, α array, sigma_obs) of flat draw i, number of draws)."""
+    d = {k: np.asarray(v) for k, v in draws.items()}
+    flat = {k: v.reshape(v.shape[0] * v.shape[1], -1) for k, v in d.items()}
+
+    def theta(i):
+        return (
+            flat["C"][i, 0],
+            flat["rho"][i, 0],
+            flat["cos_phi"][i, 0],
+            flat["alpha_per_km"][i],
+            flat["sigma_obs"][i, 0],
+        )
+
+    return theta, flat["C"].shape[0]
+
+
+def _check_numpy_likelihood(ctx, tag: str, dt, npost, theta, pick) -> None:
+    """Note the NumPy reference's log-likelihood against lrfcal's at draws ``pick``."""
+    try:  # the two implementations of one likelihood agree (the tests check it too)
+        ll = dt["log_likelihood"].to_dataset()
+        ll = np.asarray(next(iter(ll.data_vars.values())).values).reshape(-1, npost.y.size)
+        diff = max(float(np.max(np.abs(npost.log_lik_rows(*theta(i)) - ll[i]))) for i in pick)
+        n = len(pick)
+        ctx.note(f"{tag}: NumPy log-likelihood vs lrfcal's at {n} draws: max |Δ| {diff:.1e}")
+    except (KeyError, StopIteration, ValueError) as e:
+        ctx.note(f"{tag}: no log_likelihood group to cross-check ({e})")
+
+
+def _check_peer_likelihood(ctx, tag: str, peer, npost, theta, pick) -> None:
+    """Note the peer's log-likelihood against the NumPy reference's at draws ``pick``."""
+    try:  # the peer's likelihood is the NumPy one (tests/test_peer.py checks it too)
+        diff = max(
+            float(np.max(np.abs(peer.log_lik_rows(*theta(i)) - npost.log_lik_rows(*theta(i)))))
+            for i in pick
+        )
+        n = len(pick)
+        ctx.note(f"{tag}: peer log-likelihood vs NumPy brentq at {n} draws: max |Δ| {diff:.1e}")
+    except ValueError as e:
+        ctx.note(f"{tag}: peer log-likelihood not cross-checked ({e})")
+
+
+def _trials(ctx, size: dict) -> list[Row]:
+    """NUTS on the trials set (``benchmarks._problem.trials_rows``: 27 point rows, problem
+    (a)'s three conditions × three plate radii, under (a)'s priors) and on reference
+    problem (c) (7 trial rows, its priors): lrfcal's warm call against every setting of
+    the peer on the same rows, the best as the baseline. Error: against lrfcal's own
+    first run (seed 0, the same size)."""
+    path = _problem.trials_csv(ctx)
+    peer = NumpyroPeer(ctx.file(_problem.SCENE), path, ctx.file(_problem.PRIORS))
+    what = "trials set (27 rows)"
+    rows, cold = _versus_peer(ctx, size, what, peer, path, None)
+    npost = NumpyPosterior(ctx.file(_problem.SCENE), path, ctx.file(_problem.PRIORS))
+    theta, n_draws = _points(cold["draws"])
+    pick = np.random.default_rng(3).choice(n_draws, 5, replace=False)
+    _check_numpy_likelihood(ctx, f"sampler, {what}", cold["dt"], npost, theta, pick)
+    _check_peer_likelihood(ctx, f"sampler, {what}", peer, npost, theta, pick)
+
+    data_c, priors_c = ctx.file(_problem.DATA_C), ctx.file(_problem.PRIORS_C)
+    peer_c = NumpyroTrialsPeer(ctx.file(_problem.SCENE), data_c, priors_c)
+    rows_c, cold = _versus_peer(ctx, size, "reference (c)", peer_c, data_c, priors_c)
+    post = {k: np.ravel(cold["draws"][k]) for k in ("C", "rho", "cos_phi")}
+    ll = cold["dt"]["log_likelihood"].to_dataset()
+    ll = np.asarray(next(iter(ll.data_vars.values())).values).reshape(-1, peer_c.ref.shots.size)
+    d_np = d_peer = 0.0
+    for i in pick:
+        x = (post["C"][i], post["rho"][i], post["cos_phi"][i])
+        want = peer_c.ref.log_lik_rows(*x)
+        d_np = max(d_np, float(np.max(np.abs(want - ll[i]))))
+        d_peer = max(d_peer, float(np.max(np.abs(peer_c.log_lik_rows(*x) - want))))
+    ctx.note(
+        f"sampler, reference (c): NumPy log-likelihood vs lrfcal's at 5 draws: max |Δ| "
+        f"{d_np:.1e}; the peer's vs NumPy: {d_peer:.1e}"
+    )
+    return rows + rows_c
+
+
+def _peer_rows(peers: list[dict], ref_text: str, what: str) -> list[Row]:
+    """One row per peer setting (series ``baseline: PEER``, then ``, what`` if given)."""
+    return [
+        Row(
+            knob=KNOB,
+            setting=f"{what} {p['setting']}".strip(),
+            seconds_per_item=p["wall"] / p["ess"],
+            items=int(round(p["ess"])),
+            error=p["error"],
+            error_metric="max |Δquantile|/sd (5/50/95 %)",
+            reference=ref_text,
+            series=f"baseline: {PEER}, {what}" if what else f"baseline: {PEER}",
+            item="effective sample",
+        )
+        for p in peers
+    ]
+
+
+def _versus_peer(ctx, size: dict, what: str, peer, data, priors) -> tuple[list[Row], dict]:
+    """lrfcal's warm NUTS call on the observations ``data`` (priors ``priors``) against
+    every setting of ``peer`` on the same rows (rows and notes labelled ``what``); the
+    rows and lrfcal's first run (seed 0, the error's reference)."""
+    tag = f"sampler, {what}"
+    cold = _problem.calibrate(
+        ctx, f"nuts ({what})", data=data, priors=priors, sampler="nuts", seed=0, **size
+    )
+    warm = _problem.calibrate(
+        ctx, f"nuts warm ({what})", data=data, priors=priors, sampler="nuts", seed=1, **size
+    )
+    warm = dict(warm, wall=_median_warm_wall(ctx, size, warm["wall"], data, priors))
+    ref = _problem.columns(cold["draws"])
+    c, dr, w = size["chains"], size["draws"], size["warmup"]
+    ref_text = f"NUTS {c}x{dr}+{w} (seed 0) on {what}"
+    peers = _peers(ctx, size, ref, peer)
+    best = min(peers, key=lambda p: p["wall"] / p["ess"])
+    rows = [
+        Row(
+            knob=KNOB,
+            setting=f"{what} {c}x{dr}+{w}",
+            seconds_per_item=warm["wall"] / warm["ess"],
+            items=int(round(warm["ess"])),
+            error=_problem.max_shift(_problem.columns(warm["draws"]), ref),
+            error_metric="max |Δquantile|/sd (5/50/95 %)",
+            reference=ref_text,
+            baseline=PEER,
+            baseline_seconds_per_item=best["wall"] / best["ess"],
+            series=f"calibrate(sampler='nuts'), {what}",
+            item="effective sample",
+        )
+    ]
+    rows += _peer_rows(peers, ref_text, what)
+    _factor_notes(ctx, tag, size, warm, peers, best)
+    return rows, cold
+
+
 #: Warm calls timed per NUTS setting (lrfcal's and the peer's; the same seed each time, so
 #: the same draws): the median wall is reported. Tiny: one call.
 REPEATS = 3
 
 
-def _median_warm_wall(ctx, size: dict, first: float) -> float:
-    """The median wall of ``REPEATS`` warm lrfcal NUTS calls (seed 1), ``first`` one of them."""
+def _median_warm_wall(ctx, size: dict, first: float, data=None, priors=None) -> float:
+    """The median wall of ``REPEATS`` warm lrfcal NUTS calls (seed 1), ``first`` one of them
+    (on problem (a), or on other observations and priors: ``_problem.inputs``)."""
     import lrfcal
 
     if ctx.size == "tiny":
         return first
-    scene, obs, priors = _problem.inputs(ctx)
+    scene, obs, priors = _problem.inputs(ctx, data, priors)
     walls = [first]
     for _ in range(REPEATS - 1):
         t0 = time.perf_counter()
@@ -192,12 +299,11 @@ PEER_SETTINGS = (
 )
 
 
-def _peers(ctx, size: dict, ref: dict) -> list[dict]:
-    """Each setting of the numpyro peer at lrfcal's sizes: the median wall of warm runs
-    (key 1, after key 0 compiled it), with its ESS, steps and error."""
+def _peers(ctx, size: dict, ref: dict, peer) -> list[dict]:
+    """Each setting of the numpyro peer ``peer`` at lrfcal's sizes: the median wall of warm
+    runs (key 1, after key 0 compiled it), with its ESS, steps and error."""
     import jax
 
-    peer = NumpyroPeer(ctx.file(_problem.SCENE), ctx.file(_problem.DATA), ctx.file(_problem.PRIORS))
     c, dr, w = size["chains"], size["draws"], size["warmup"]
     out = []
     for dense, method in PEER_SETTINGS[: ctx.pick(1, 4, 4)]:
@@ -239,8 +345,9 @@ def _factors(wall: float, ess: float, n: float, size: dict) -> tuple[float, floa
     return n, wall / (c * (w + dr) * n), ess / (c * dr)
 
 
-def _factor_notes(ctx, size: dict, warm: dict, peers: list[dict], best: dict) -> None:
-    """Where the NUTS speed-up over each peer setting comes from (the module docstring)."""
+def _factor_notes(ctx, tag: str, size: dict, warm: dict, peers: list[dict], best: dict) -> None:
+    """Where the NUTS speed-up over each peer setting comes from (the module docstring);
+    each note starts with ``tag``."""
     stats = warm["dt"]["sample_stats"].to_dataset()
     n_l = float(np.mean(np.asarray(stats["n_steps"].values)))
     n_l, c_l, e_l = _factors(warm["wall"], warm["ess"], n_l, size)
@@ -249,7 +356,7 @@ def _factor_notes(ctx, size: dict, warm: dict, peers: list[dict], best: dict) ->
     except (KeyError, TypeError, ValueError):
         n_dev = "?"
     ctx.note(
-        f"sampler: lrfcal NUTS: {warm['ess'] / warm['wall']:.0f} ESS/s = ESS/draw {e_l:.3f} / "
+        f"{tag}: lrfcal NUTS: {warm['ess'] / warm['wall']:.0f} ESS/s = ESS/draw {e_l:.3f} / "
         f"({n_l:.1f} steps/draw x {1e6 * c_l:.1f} us/step) x D/(W+D); the wall "
         f"{warm['wall']:.2f} s holds {warm['sampling']:.2f} s sampling (MAP start included; "
         f"{1e6 * c_l * warm['sampling'] / warm['wall']:.1f} us/step), the rest is building "
@@ -258,10 +365,10 @@ def _factor_notes(ctx, size: dict, warm: dict, peers: list[dict], best: dict) ->
     )
     for p in peers:
         n_p, c_p, e_p = _factors(p["wall"], p["ess"], p["steps_per_draw"], size)
-        tag = " (best: the baseline)" if p is best else ""
+        best_tag = " (best: the baseline)" if p is best else ""
         speedup = (p["wall"] / p["ess"]) / (warm["wall"] / warm["ess"])
         ctx.note(
-            f"sampler: peer {p['label']}{tag}: {p['ess'] / p['wall']:.0f} ESS/s = ESS/draw "
+            f"{tag}: peer {p['label']}{best_tag}: {p['ess'] / p['wall']:.0f} ESS/s = ESS/draw "
             f"{e_p:.3f} / ({n_p:.1f} steps/draw x {1e6 * c_p:.1f} us/step); "
             f"{1e6 * p['wall'] / p['all_steps']:.1f} us per step counting warmup's own "
             f"trees; {p['divergences']} divergences; compiled in {p['cold']:.1f} s. "
