@@ -152,10 +152,12 @@ def _points(draws: dict):
 
 
 def _check_numpy_likelihood(ctx, tag: str, dt, npost, theta, pick) -> None:
-    """Note the NumPy reference's log-likelihood against lrfcal's at draws ``pick``."""
+    """Note the NumPy reference's log-likelihood against lrfcal's at draws ``pick``
+    (``npost.log_lik_rows(*theta(i))``: a ``NumpyPosterior`` or a ``TrialRows``)."""
     try:  # the two implementations of one likelihood agree (the tests check it too)
         ll = dt["log_likelihood"].to_dataset()
-        ll = np.asarray(next(iter(ll.data_vars.values())).values).reshape(-1, npost.y.size)
+        ll = np.asarray(next(iter(ll.data_vars.values())).values)
+        ll = ll.reshape(ll.shape[0] * ll.shape[1], -1)  # (chain·draw, row)
         diff = max(float(np.max(np.abs(npost.log_lik_rows(*theta(i)) - ll[i]))) for i in pick)
         n = len(pick)
         ctx.note(f"{tag}: NumPy log-likelihood vs lrfcal's at {n} draws: max |Δ| {diff:.1e}")
@@ -196,18 +198,12 @@ def _trials(ctx, size: dict) -> list[Row]:
     peer_c = NumpyroTrialsPeer(ctx.file(_problem.SCENE), data_c, priors_c)
     rows_c, cold = _versus_peer(ctx, size, "reference (c)", peer_c, data_c, priors_c)
     post = {k: np.ravel(cold["draws"][k]) for k in ("C", "rho", "cos_phi")}
-    ll = cold["dt"]["log_likelihood"].to_dataset()
-    ll = np.asarray(next(iter(ll.data_vars.values())).values).reshape(-1, peer_c.ref.shots.size)
-    d_np = d_peer = 0.0
-    for i in pick:
-        x = (post["C"][i], post["rho"][i], post["cos_phi"][i])
-        want = peer_c.ref.log_lik_rows(*x)
-        d_np = max(d_np, float(np.max(np.abs(want - ll[i]))))
-        d_peer = max(d_peer, float(np.max(np.abs(peer_c.log_lik_rows(*x) - want))))
-    ctx.note(
-        f"sampler, reference (c): NumPy log-likelihood vs lrfcal's at 5 draws: max |Δ| "
-        f"{d_np:.1e}; the peer's vs NumPy: {d_peer:.1e}"
-    )
+
+    def theta_c(i):
+        return post["C"][i], post["rho"][i], post["cos_phi"][i]
+
+    _check_numpy_likelihood(ctx, "sampler, reference (c)", cold["dt"], peer_c.ref, theta_c, pick)
+    _check_peer_likelihood(ctx, "sampler, reference (c)", peer_c, peer_c.ref, theta_c, pick)
     return rows + rows_c
 
 

@@ -311,11 +311,8 @@ def shear_coordinate(spec: Spec, alpha: float, shear) -> float:
     """The coordinate y of :func:`sample_shear_parameter` that gives ``alpha`` under
     ``shear`` (its inverse)."""
     lo, hi = spec.prior[SHEAR_PARAMETER].support
-    if math.isfinite(hi):
-        u = (alpha - lo) / (hi - lo)
-        return math.log(u) - math.log1p(-u)
-    if float(shear[0]) == 0.0 or float(shear[1]) - lo <= 0:
-        return math.log(alpha - lo)
+    if math.isfinite(hi) or float(shear[0]) == 0.0 or float(shear[1]) - lo <= 0:
+        return float(_interval_inverse(lo, hi, alpha))  # the prior's own interval map
     v = (alpha - lo) / (float(shear[1]) - lo)
     return v + math.log(-math.expm1(-v))  # softplus^-1(v) = log(e^v - 1)
 
